@@ -1,0 +1,107 @@
+"""Run an executor for N seeded episodes and summarise: returns, lengths, query rate."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+
+from chunkrl.envs import control_hz as env_control_hz
+from chunkrl.evaluation.stats import ReturnStats, normalise
+from chunkrl.runtime.executors import Executor
+
+
+@dataclass(frozen=True)
+class EpisodeLog:
+    ret: float
+    length: int
+    queries: int
+    chunk_actions: int
+    terminated: bool
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    episodes: list[EpisodeLog]
+    control_hz_env: float
+
+    @property
+    def returns(self) -> np.ndarray:
+        return np.array([e.ret for e in self.episodes])
+
+    @property
+    def stats(self) -> ReturnStats:
+        return ReturnStats.of(self.returns)
+
+    def summary(self, reference: dict | None = None) -> dict:
+        s = self.stats
+        steps = sum(e.length for e in self.episodes)
+        queries = sum(e.queries for e in self.episodes)
+        out = {
+            "mean": s.mean, "std": s.std, "stderr": s.stderr, "episodes": s.episodes,
+            "percentiles": s.percentiles,
+            "mean_length": steps / len(self.episodes),
+            "terminations": int(sum(e.terminated for e in self.episodes)),
+            "queries": queries,
+            "chunk_usage": sum(e.chunk_actions for e in self.episodes) / steps if steps else 0.0,
+            # Effective control frequency: policy queries per simulated second (SPEC §6).
+            "control_hz": queries / (steps / self.control_hz_env) if steps else 0.0,
+            "env_control_hz": self.control_hz_env,
+        }
+        if reference is not None:
+            ref, exp = reference["reference"]["mean"], reference["expert"]["mean"]
+            out["normalized_mean"] = normalise(s.mean, ref, exp)
+            out["normalized_stderr"] = s.stderr / abs(exp - ref)
+            out["normalization"] = {
+                "reference_policy": reference["reference_policy"], "reference_return": ref,
+                "expert_return": exp, "expert_stderr": reference["expert"]["stderr"],
+                "expert_episodes": reference["expert"]["episodes"],
+            }
+        return out
+
+
+def run_episodes(env: gym.Env, executor: Executor, episodes: int, seed: int,
+                 on_step: Callable[[int, np.ndarray, float, dict], None] | None = None) -> EvalResult:
+    """Episode i is reset with seed + i, so one seed gives one set of trajectories."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    logs = []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        executor.reset()
+        q0, c0 = executor.stats.queries, executor.stats.chunk_actions
+        ret, n = 0.0, 0
+        while True:
+            a = executor.act(obs)
+            obs, r, term, trunc, info = env.step(a)
+            if on_step is not None:
+                on_step(i, obs, float(r), info)
+            ret += float(r)
+            n += 1
+            if term or trunc:
+                break
+        logs.append(EpisodeLog(ret, n, executor.stats.queries - q0, executor.stats.chunk_actions - c0, bool(term)))
+    return EvalResult(logs, env_control_hz(env))
+
+
+def random_executor(env: gym.Env, seed: int) -> Executor:
+    """Uniform random actions: the reference policy of the normalised return (SPEC §7)."""
+    from chunkrl.runtime.executors import SingleStepExecutor
+
+    rng = np.random.default_rng(seed)
+    low, high = env.action_space.low, env.action_space.high
+    return SingleStepExecutor(lambda obs: rng.uniform(low, high, size=(len(obs),) + low.shape))
+
+
+def write_eval(out_dir: Path, summary: dict, extra: dict | None = None) -> Path:
+    from chunkrl.nets import atomic_write_json
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "eval.json"
+    atomic_write_json(path, {**summary, **(extra or {})})
+    return path

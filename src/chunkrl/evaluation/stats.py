@@ -1,0 +1,39 @@
+"""Return statistics and normalisation (SPEC.md §7) and the early-stop rule (§4, thesis §6.2)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ReturnStats:
+    mean: float
+    std: float
+    stderr: float
+    episodes: int
+    percentiles: dict[str, float]
+
+    @classmethod
+    def of(cls, returns) -> "ReturnStats":
+        r = np.asarray(returns, dtype=np.float64)
+        if r.size == 0:
+            raise ValueError("no returns")
+        std = float(r.std(ddof=1)) if r.size > 1 else 0.0
+        p = np.percentile(r, [25, 50, 75])
+        return cls(float(r.mean()), std, std / np.sqrt(r.size), int(r.size),
+                   {"25": float(p[0]), "50": float(p[1]), "75": float(p[2])})
+
+
+def normalise(value: float, ref_return: float, expert_return: float) -> float:
+    """(R - R_ref) / (R_expert - R_ref): 0 = reference policy, 1 = expert (SPEC.md §7)."""
+    span = expert_return - ref_return
+    if span == 0:
+        raise ValueError("expert and reference returns are equal; normalisation undefined")
+    return (value - ref_return) / span
+
+
+def matches_expert(student: ReturnStats, expert: ReturnStats) -> bool:
+    """Thesis §6.2 early stop: student mean >= expert mean with std err <= the expert's."""
+    return student.mean >= expert.mean and student.stderr <= expert.stderr

@@ -1,0 +1,196 @@
+"""Expert training with Stable-Baselines3 PPO (thesis §3.1, §6.1): checkpoints and resume.
+
+A run directory holds ``model.zip`` (the latest checkpoint, written atomically), the
+resolved ``config.json`` with the git commit, ``train_log.jsonl`` (appended across
+resumes), and at the end ``actor.safetensors``/``critic.safetensors`` (V_o) and
+``reference.json`` (expert and reference-policy returns used for normalisation).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from chunkrl.envs import make_env
+from chunkrl.errors import ChunkRLError
+from chunkrl.rundir import prepare_out, write_config
+
+
+@dataclass(frozen=True)
+class PPOExpertConfig:
+    """PPO hyper-parameters for one task's expert (SB3 names)."""
+
+    task: str
+    hidden: tuple[int, ...]
+    """Hidden widths of actor and critic (thesis §6.1: pendulum 128-128-64, pointmass 256x3)."""
+    total_timesteps: int
+    n_envs: int = 4
+    n_steps: int = 1024
+    batch_size: int = 64
+    n_epochs: int = 10
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    learning_rate: float = 3e-4
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    use_sde: bool = False
+    sde_sample_freq: int = -1
+    log_std_init: float = 0.0
+    seed: int = 0
+    checkpoint_every: int = 20_000
+    """Environment steps between atomic checkpoints."""
+    eval_episodes: int = 100
+    """Episodes for the final expert and reference-policy evaluation (reference.json)."""
+
+    def __post_init__(self):
+        if self.total_timesteps < 1 or self.n_envs < 1 or self.checkpoint_every < 1:
+            raise ValueError("total_timesteps, n_envs and checkpoint_every must be >= 1")
+        if not 0 < self.gamma <= 1:
+            raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
+
+
+# Pendulum: rl-zoo3's tuned PPO settings (gamma 0.9, gSDE), thesis network 128-128-64 ReLU.
+# PointMass: thesis network 256x3 ReLU.
+PRESETS: dict[str, PPOExpertConfig] = {
+    "pendulum": PPOExpertConfig(
+        task="pendulum", hidden=(128, 128, 64), total_timesteps=200_000, n_envs=4, n_steps=1024,
+        batch_size=64, gamma=0.9, gae_lambda=0.95, learning_rate=1e-3, use_sde=True,
+        sde_sample_freq=4, log_std_init=-2.0),
+    "pointmass": PPOExpertConfig(
+        task="pointmass", hidden=(256, 256, 256), total_timesteps=600_000, n_envs=8, n_steps=512,
+        batch_size=256, gamma=0.99, gae_lambda=0.95, learning_rate=3e-4, log_std_init=-1.0),
+}
+
+
+def preset(task: str) -> PPOExpertConfig:
+    if task not in PRESETS:
+        raise ChunkRLError(f"no PPO expert preset for task {task!r}; known: {', '.join(sorted(PRESETS))}")
+    return PRESETS[task]
+
+
+def _atomic_save(model, path: Path) -> None:
+    tmp = path.with_name(path.stem + ".tmp.zip")
+    model.save(tmp)
+    os.replace(tmp, path)
+
+
+def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Checkpoint(BaseCallback):
+        """Append one JSONL line per roll-out; checkpoint atomically every N steps."""
+
+        def __init__(self):
+            super().__init__()
+            self._last_ckpt = 0
+
+        def _on_training_start(self):
+            self._last_ckpt = self.num_timesteps
+
+        def _on_step(self) -> bool:
+            return True
+
+        def _on_rollout_end(self) -> None:
+            buf = self.model.ep_info_buffer
+            rec = {
+                "timesteps": int(self.num_timesteps),
+                "ep_rew_mean": float(np.mean([e["r"] for e in buf])) if buf else None,
+                "ep_len_mean": float(np.mean([e["l"] for e in buf])) if buf else None,
+                "wall_s": time.time() - start_time,
+            }
+            with open(out / "train_log.jsonl", "a") as f:
+                f.write(json.dumps(rec) + "\n")
+            if self.num_timesteps - self._last_ckpt >= cfg.checkpoint_every:
+                _atomic_save(self.model, out / "model.zip")
+                self._last_ckpt = self.num_timesteps
+
+    return Checkpoint()
+
+
+def export_networks(model, out: Path, cfg: PPOExpertConfig) -> None:
+    """Actor (policy_net + action_net) and critic V_o (value_net) as safetensors."""
+    from chunkrl.nets import save_module
+
+    pol = model.policy
+    actor = torch.nn.Sequential(*pol.mlp_extractor.policy_net, pol.action_net)
+    critic = torch.nn.Sequential(*pol.mlp_extractor.value_net, pol.value_net)
+    meta = {"hidden": list(cfg.hidden), "obs_dim": int(model.observation_space.shape[0]),
+            "act_dim": int(model.action_space.shape[0]), "gamma": cfg.gamma}
+    save_module(actor, out / "actor.safetensors", {**meta, "role": "actor"})
+    save_module(critic, out / "critic.safetensors", {**meta, "role": "critic V_o"})
+
+
+def write_reference(out: Path, task: str, episodes: int, seed: int = 10_000) -> dict:
+    """Evaluate the trained expert and the uniform-random reference policy (SPEC §7)."""
+    from chunkrl.evaluation.evaluate import random_executor, run_episodes
+    from chunkrl.experts.expert import load_expert
+    from chunkrl.nets import atomic_write_json
+    from chunkrl.runtime.executors import SingleStepExecutor
+
+    env = make_env(task)
+    expert = load_expert(out, env)
+    exp = run_episodes(env, SingleStepExecutor(expert.act), episodes, seed).stats
+    ref = run_episodes(env, random_executor(env, seed), episodes, seed).stats
+    body = {"task": task, "seed": seed,
+            "expert": asdict(exp), "reference_policy": "uniform random actions",
+            "reference": asdict(ref)}
+    atomic_write_json(out / "reference.json", body)
+    return body
+
+
+def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress: bool = True) -> dict:
+    """Train (or resume) a PPO expert into ``out``; returns the reference evaluation."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.logger import configure
+
+    out = Path(out)
+    resuming = prepare_out(out, resume)
+    if resuming:
+        saved = json.loads((out / "config.json").read_text())["config"]
+        saved["hidden"] = tuple(saved["hidden"])
+        cfg = PPOExpertConfig(**saved)
+    else:
+        write_config(out, cfg, kind="ppo-expert")
+    venv = make_vec_env(lambda: make_env(cfg.task), n_envs=cfg.n_envs, seed=cfg.seed)
+    ckpt = out / "model.zip"
+    if resuming and ckpt.is_file():
+        try:
+            model = PPO.load(ckpt, env=venv, device="cpu")
+        except Exception as exc:
+            raise ChunkRLError(f"cannot resume from {ckpt}: {exc.__class__.__name__}") from None
+    else:
+        policy_kwargs = dict(net_arch=dict(pi=list(cfg.hidden), vf=list(cfg.hidden)),
+                             activation_fn=torch.nn.ReLU, log_std_init=cfg.log_std_init)
+        model = PPO("MlpPolicy", venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
+                    n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
+                    learning_rate=cfg.learning_rate, clip_range=cfg.clip_range,
+                    ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm,
+                    use_sde=cfg.use_sde, sde_sample_freq=cfg.sde_sample_freq,
+                    policy_kwargs=policy_kwargs, seed=cfg.seed, device="cpu", verbose=0)
+    # SB3's CSV writer truncates its file, so each (re)start logs to its own segment.
+    segment = len(list((out / "sb3_log").glob("segment-*"))) if (out / "sb3_log").exists() else 0
+    model.set_logger(configure(str(out / "sb3_log" / f"segment-{segment}"), ["csv"]))
+    remaining = cfg.total_timesteps - model.num_timesteps
+    t0 = time.time()
+    if remaining > 0:
+        model.learn(remaining, callback=_make_callback(out, cfg, t0), reset_num_timesteps=False,
+                    progress_bar=progress)
+        _atomic_save(model, ckpt)
+    wall = time.time() - t0
+    export_networks(model, out, cfg)
+    ref = write_reference(out, cfg.task, cfg.eval_episodes)
+    ref["train"] = {"timesteps": int(model.num_timesteps), "wall_s_this_segment": wall,
+                    "steps_per_s_this_segment": remaining / wall if remaining > 0 and wall > 0 else None}
+    from chunkrl.nets import atomic_write_json
+
+    atomic_write_json(out / "train_summary.json", ref["train"])
+    return ref

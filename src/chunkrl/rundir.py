@@ -1,0 +1,42 @@
+"""Run directories: refuse to clobber, record the resolved config and git commit."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import time
+from pathlib import Path
+
+from chunkrl.errors import ChunkRLError
+from chunkrl.nets import atomic_write_json
+
+
+def git_commit() -> str:
+    try:
+        root = Path(__file__).resolve().parent
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=root, capture_output=True, text=True, timeout=5)
+        if out.returncode == 0:
+            return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return "unknown"
+
+
+def prepare_out(out: Path, resume: bool = False, marker: str = "config.json") -> bool:
+    """Create ``out``; return True when resuming. An existing run without --resume is an error."""
+    out = Path(out)
+    exists = out.exists() and any(out.iterdir()) if out.exists() else False
+    if exists and not resume:
+        raise ChunkRLError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+    if out.exists() and not out.is_dir():
+        raise ChunkRLError(f"{out} exists and is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    return exists and (out / marker).exists()
+
+
+def write_config(out: Path, config, **extra) -> None:
+    body = dataclasses.asdict(config) if dataclasses.is_dataclass(config) else dict(config)
+    atomic_write_json(Path(out) / "config.json", {
+        "config": body, "git_commit": git_commit(),
+        "written_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **extra})
