@@ -27,9 +27,10 @@ def cmd_train_expert(args) -> int:
 
     task_spec(args.task)
     cfg = preset(args.task)
-    overrides = {k: v for k, v in {"total_timesteps": args.timesteps, "seed": args.seed}.items() if v is not None}
-    cfg = replace(cfg, **overrides)
-    ref = train_expert(cfg, Path(args.out), resume=args.resume, progress=not args.no_progress)
+    if args.seed is not None:
+        cfg = replace(cfg, seed=args.seed)
+    ref = train_expert(cfg, Path(args.out), resume=args.resume, progress=not args.no_progress,
+                       total_timesteps=args.timesteps)
     e = ref["expert"]
     print(f"expert {args.task}: mean {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "
           f"{e['episodes']} episodes; reference ({ref['reference_policy']}) {ref['reference']['mean']:.1f}; "

@@ -17,10 +17,13 @@ Interpretations of what the thesis leaves open (each is tested in tests/test_poi
 * **Altitude limits.** "Flies between h = 0 and 1 m" is read as absolute altitude: the
   ceiling z = 1 m stops the mass (upward velocity zeroed); touching the terrain
   (z <= terrain height) is a crash, which ends the episode with t = 1 in the reward.
-* **Scan dots.** 30 terrain heights (absolute, m) at x + k * 2 m for k = 1..30, i.e. one
-  dot per control step of travel, a 60 m / 3 s look-ahead. Beyond the terrain's end the
-  last height is held.
-* **Observation.** [x / 1000, z, v_x / 20, v_z, scan_1..scan_30]: position and velocity of
+* **Scan dots.** 30 terrain heights at x + k * 2 m for k = 0..29 (dot 0 is the terrain
+  directly below, the rest one per control step of travel: a 58 m / 2.9 s look-ahead),
+  each given *relative to the mass's altitude* (terrain height - z, so dot 0 is -h).
+  Relative heights made PPO learn: with absolute heights our PPO expert was still
+  crashing after ~15 steps... 70 steps at 500k steps. Beyond the terrain's end the last
+  height is held.
+* **Observation.** [x / 1000, z, v_x / 20, v_z, scan_0..scan_29]: position and velocity of
   the mass with x and v_x scaled to O(1) (v_x is constant, kept because the thesis lists it).
 * **Episode.** 1000 m at 2 m per step = 500 steps, then truncation. Each reset draws a new
   terrain and a start altitude z0 ~ U(terrain(0) + 0.2, 0.9) with v_z ~ U(-0.1, 0.1).
@@ -75,7 +78,7 @@ class PointMassEnv(gym.Env):
         low[0], high[0] = 0.0, 1.0  # x / 1000
         low[1], high[1] = -1.0, CEILING  # z (can end a crash step slightly below ground)
         low[2], high[2] = 1.0, 1.0  # v_x / 20
-        low[4:], high[4:] = 0.0, KNOT_HEIGHT_MAX
+        low[4:], high[4:] = -CEILING - 1.0, KNOT_HEIGHT_MAX + 1.0  # terrain - z, z in [-1, 1]
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(0.0, MAX_THRUST, shape=(1,), dtype=np.float32)
         self.render_mode = render_mode
@@ -96,8 +99,8 @@ class PointMassEnv(gym.Env):
         return NOISE_SCALE / max(elevation, MIN_NOISE_ELEVATION)
 
     def _obs(self) -> np.ndarray:
-        scan_x = self._x + SCAN_SPACING * np.arange(1, N_SCAN + 1)
-        scan = terrain_height(self._knots, scan_x)
+        scan_x = self._x + SCAN_SPACING * np.arange(N_SCAN)
+        scan = terrain_height(self._knots, scan_x) - self._z
         head = [self._x / TERRAIN_LENGTH, self._z, 1.0, self._vz]
         return np.concatenate([head, scan]).astype(np.float32)
 

@@ -236,10 +236,14 @@ def from_callable(fn: Callable[[np.ndarray], np.ndarray], env: gym.Env, gamma: f
     low, high = _bounds(env.action_space)
 
     def det(obs):
-        out = np.asarray(fn(obs))
-        if out.shape[:1] != (len(obs),) or out.size != len(obs) * act_dim:
-            out = np.stack([np.asarray(fn(o)).reshape(act_dim) for o in obs])
-        return out
+        # Try the whole batch first; a function written for one observation gets them one by one.
+        try:
+            out = np.asarray(fn(obs))
+            if out.shape[:1] == (len(obs),) and out.size == len(obs) * act_dim:
+                return out
+        except (TypeError, ValueError, IndexError):
+            pass
+        return np.stack([np.asarray(fn(o)).reshape(act_dim) for o in obs])
 
     return Expert(obs_dim, act_dim, low, high, det, None, None, None, gamma, source="callable")
 

@@ -37,6 +37,8 @@ class PPOExpertConfig:
     gamma: float = 0.99
     gae_lambda: float = 0.95
     learning_rate: float = 3e-4
+    lr_decay: bool = False
+    """Decay the learning rate linearly to 0 over total_timesteps (stabilises the final policy)."""
     clip_range: float = 0.2
     ent_coef: float = 0.0
     vf_coef: float = 0.5
@@ -61,12 +63,12 @@ class PPOExpertConfig:
 # PointMass: thesis network 256x3 ReLU.
 PRESETS: dict[str, PPOExpertConfig] = {
     "pendulum": PPOExpertConfig(
-        task="pendulum", hidden=(128, 128, 64), total_timesteps=200_000, n_envs=4, n_steps=1024,
-        batch_size=64, gamma=0.9, gae_lambda=0.95, learning_rate=1e-3, use_sde=True,
-        sde_sample_freq=4, log_std_init=-2.0),
+        task="pendulum", hidden=(128, 128, 64), n_envs=4, n_steps=1024,
+        batch_size=64, gamma=0.9, gae_lambda=0.95, learning_rate=1e-3, lr_decay=True, use_sde=True,
+        sde_sample_freq=4, total_timesteps=300_000),
     "pointmass": PPOExpertConfig(
-        task="pointmass", hidden=(256, 256, 256), total_timesteps=600_000, n_envs=8, n_steps=512,
-        batch_size=256, gamma=0.99, gae_lambda=0.95, learning_rate=3e-4, log_std_init=-1.0),
+        task="pointmass", hidden=(256, 256, 256), total_timesteps=1_500_000, n_envs=8, n_steps=512,
+        batch_size=256, gamma=0.99, gae_lambda=0.95, learning_rate=3e-4, lr_decay=True, log_std_init=-1.0),
 }
 
 
@@ -74,6 +76,14 @@ def preset(task: str) -> PPOExpertConfig:
     if task not in PRESETS:
         raise ChunkRLError(f"no PPO expert preset for task {task!r}; known: {', '.join(sorted(PRESETS))}")
     return PRESETS[task]
+
+
+def _lr(cfg: PPOExpertConfig):
+    if not cfg.lr_decay:
+        return cfg.learning_rate
+    from stable_baselines3.common.utils import LinearSchedule
+
+    return LinearSchedule(cfg.learning_rate, 0.0, 1.0)
 
 
 def _atomic_save(model, path: Path) -> None:
@@ -146,8 +156,12 @@ def write_reference(out: Path, task: str, episodes: int, seed: int = 10_000) -> 
     return body
 
 
-def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress: bool = True) -> dict:
-    """Train (or resume) a PPO expert into ``out``; returns the reference evaluation."""
+def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress: bool = True,
+                 total_timesteps: int | None = None) -> dict:
+    """Train (or resume) a PPO expert into ``out``; returns the reference evaluation.
+
+    On resume the saved config wins, except ``total_timesteps`` when given (to extend a run).
+    """
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.logger import configure
@@ -158,7 +172,12 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
         saved = json.loads((out / "config.json").read_text())["config"]
         saved["hidden"] = tuple(saved["hidden"])
         cfg = PPOExpertConfig(**saved)
+        if total_timesteps is not None and total_timesteps != cfg.total_timesteps:
+            cfg = replace(cfg, total_timesteps=total_timesteps)
+            write_config(out, cfg, kind="ppo-expert", extended=True)
     else:
+        if total_timesteps is not None:
+            cfg = replace(cfg, total_timesteps=total_timesteps)
         write_config(out, cfg, kind="ppo-expert")
     venv = make_vec_env(lambda: make_env(cfg.task), n_envs=cfg.n_envs, seed=cfg.seed)
     ckpt = out / "model.zip"
@@ -172,10 +191,16 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
                              activation_fn=torch.nn.ReLU, log_std_init=cfg.log_std_init)
         model = PPO("MlpPolicy", venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
                     n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
-                    learning_rate=cfg.learning_rate, clip_range=cfg.clip_range,
+                    learning_rate=_lr(cfg), clip_range=cfg.clip_range,
                     ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm,
                     use_sde=cfg.use_sde, sde_sample_freq=cfg.sde_sample_freq,
                     policy_kwargs=policy_kwargs, seed=cfg.seed, device="cpu", verbose=0)
+        # Start the action mean at the centre of the action box. For PointMass this is
+        # a = 0.5 = g (hover): a policy starting at a ~ 0 falls within ~15 steps and PPO
+        # stayed in that local optimum (ep_len 13 after 150k steps in our first run).
+        centre = (venv.action_space.low + venv.action_space.high) / 2
+        with torch.no_grad():
+            model.policy.action_net.bias.copy_(torch.as_tensor(centre, dtype=torch.float32))
     # SB3's CSV writer truncates its file, so each (re)start logs to its own segment.
     segment = len(list((out / "sb3_log").glob("segment-*"))) if (out / "sb3_log").exists() else 0
     model.set_logger(configure(str(out / "sb3_log" / f"segment-{segment}"), ["csv"]))

@@ -2,32 +2,74 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import gymnasium as gym
 
 from chunkrl.errors import ChunkRLError
-from chunkrl.runtime.executors import ActionRepeatExecutor, Executor, SingleStepExecutor
+from chunkrl.runtime.executors import ActionRepeatExecutor, Executor, FixedChunkExecutor, SingleStepExecutor
+
+
+def is_chunk_policy_dir(path: Path) -> bool:
+    return Path(path).is_dir() and (Path(path) / "policy.safetensors").is_file()
+
+
+def expert_path_for(args, chunk_dir: Path | None) -> Path:
+    """The single-step expert: --expert, else the one a chunk policy was distilled from, else shipped."""
+    from chunkrl.shipped import shipped_expert_dir
+
+    if getattr(args, "expert", None):
+        return Path(args.expert)
+    if chunk_dir is not None:
+        cfg = json.loads((chunk_dir / "config.json").read_text()) if (chunk_dir / "config.json").is_file() else {}
+        if cfg.get("expert"):
+            return Path(cfg["expert"])
+    if args.task is None:
+        raise ChunkRLError("give --expert (no shipped expert for an --env-id)")
+    return shipped_expert_dir(args.task)
 
 
 def build_executor(args, env: gym.Env) -> tuple[Executor, dict]:
     from chunkrl.experts.expert import load_expert
-    from chunkrl.shipped import shipped_expert_dir
+    from chunkrl.policies.chunk_policy import ChunkPolicy
 
-    if args.policy is None:
-        if args.task is None:
-            raise ChunkRLError("--env-id needs --policy (there is no shipped expert for it)")
-        path = shipped_expert_dir(args.task)
-    else:
+    chunk_dir = None
+    if args.policy is not None:
         path = Path(args.policy)
         if not path.exists():
             raise ChunkRLError(f"no such policy: {path}")
-    expert = load_expert(path, env)
-    expert.check_env(env)
+        if is_chunk_policy_dir(path):
+            chunk_dir = path
+    if chunk_dir is None:  # a single-step expert
+        path = expert_path_for(args, None) if args.policy is None else Path(args.policy)
+        expert = load_expert(path, env)
+        desc = {"policy": str(path)}
+        if args.executor == "single":
+            return SingleStepExecutor(expert.act), {**desc, "executor": "single"}
+        if args.executor == "repeat":
+            if args.H is None:
+                raise ChunkRLError("--executor repeat needs --H")
+            return ActionRepeatExecutor(expert.act, args.H), {**desc, "executor": "repeat", "H": args.H}
+        raise ChunkRLError(f"executor {args.executor!r} needs a chunk policy; {path} is a single-step expert")
+    policy = ChunkPolicy.load(chunk_dir)
+    if env.observation_space.shape != (policy.obs_dim,) or env.action_space.shape != (policy.act_dim,):
+        raise ChunkRLError(f"chunk policy {chunk_dir} has obs/act dims ({policy.obs_dim}, {policy.act_dim}); "
+                           f"the env has {env.observation_space.shape}, {env.action_space.shape}")
+    desc = {"policy": str(chunk_dir), "H": policy.H}
+    if args.H is not None and args.H != policy.H and args.executor in ("fixed",):
+        raise ChunkRLError(f"--H {args.H} differs from the chunk policy's H = {policy.H}")
+    if args.executor == "fixed":
+        return FixedChunkExecutor(policy.predict_chunk), {**desc, "executor": "fixed"}
+    if args.executor == "receding":
+        k = args.n_action_steps or 1
+        if k > policy.H:
+            raise ChunkRLError(f"--n-action-steps {k} exceeds the chunk size H = {policy.H}")
+        return FixedChunkExecutor(policy.predict_chunk, k), {**desc, "executor": "receding", "n_action_steps": k}
     if args.executor == "single":
-        return SingleStepExecutor(expert.act), {"policy": str(path), "executor": "single"}
+        return SingleStepExecutor(lambda o: policy.predict_chunk(o)[:, 0]), {**desc, "executor": "single"}
     if args.executor == "repeat":
-        if args.H is None:
-            raise ChunkRLError("--executor repeat needs --H")
-        return ActionRepeatExecutor(expert.act, args.H), {"policy": str(path), "executor": "repeat", "H": args.H}
-    raise ChunkRLError(f"executor {args.executor!r} needs a chunk policy; {path} is a single-step expert")
+        expert = load_expert(expert_path_for(args, chunk_dir), env)
+        H = args.H or policy.H
+        return ActionRepeatExecutor(expert.act, H), {**desc, "executor": "repeat", "H": H, "policy": "expert"}
+    raise ChunkRLError(f"unknown executor {args.executor!r}")

@@ -1,0 +1,82 @@
+"""CLI: help, one-line errors with non-zero exit, nothing overwritten, eval.json fields."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from chunkrl.cli import main
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "chunkrl.cli", *args], capture_output=True, text=True, timeout=300)
+
+
+def one_line_error(proc):
+    assert proc.returncode != 0
+    lines = [l for l in proc.stderr.strip().splitlines() if l.strip()]
+    assert len(lines) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    return lines[0]
+
+
+def test_help_lists_subcommands_and_each_has_help():
+    top = run_cli("--help")
+    assert top.returncode == 0
+    for name in ("train-expert", "evaluate"):
+        assert name in top.stdout
+        sub = run_cli(name, "--help")
+        assert sub.returncode == 0 and "--out" in sub.stdout
+
+
+def test_unknown_task_is_one_line_error(tmp_path):
+    line = one_line_error(run_cli("evaluate", "--task", "cartwheel", "--episodes", "1", "--out", str(tmp_path / "e")))
+    assert "unknown task 'cartwheel'" in line and "pendulum" in line
+    line = one_line_error(run_cli("train-expert", "--task", "cartwheel", "--out", str(tmp_path / "t")))
+    assert "unknown task" in line
+    assert not (tmp_path / "t").exists()
+
+
+def test_existing_out_without_resume_is_refused_and_untouched(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "model.zip").write_bytes(b"precious")
+    line = one_line_error(run_cli("train-expert", "--task", "pendulum", "--out", str(out), "--timesteps", "64"))
+    assert "--resume" in line
+    assert (out / "model.zip").read_bytes() == b"precious" and len(list(out.iterdir())) == 1
+
+
+def test_truncated_checkpoint_via_cli(tmp_path):
+    from chunkrl.shipped import shipped_expert_dir
+
+    bad = tmp_path / "bad.zip"
+    bad.write_bytes((shipped_expert_dir("pendulum") / "model.zip").read_bytes()[:1000])
+    line = one_line_error(run_cli("evaluate", "--task", "pendulum", "--policy", str(bad), "--episodes", "1",
+                                  "--out", str(tmp_path / "e")))
+    assert "not a readable" in line or "cannot load" in line
+
+
+def test_mismatched_sb3_zip_via_cli(tmp_path):
+    from chunkrl.shipped import shipped_expert_dir
+
+    line = one_line_error(run_cli("evaluate", "--task", "pointmass", "--policy",
+                                  str(shipped_expert_dir("pendulum") / "model.zip"), "--episodes", "1",
+                                  "--out", str(tmp_path / "e")))
+    assert "observes shape (3,)" in line
+
+
+def test_evaluate_shipped_expert_writes_eval_json(tmp_path):
+    assert main(["evaluate", "--task", "pendulum", "--episodes", "4", "--out", str(tmp_path)]) == 0
+    ev = json.loads((tmp_path / "eval.json").read_text())
+    for key in ("mean", "std", "stderr", "episodes", "percentiles", "mean_length", "normalized_mean",
+                "normalized_stderr", "queries", "chunk_usage", "control_hz"):
+        assert key in ev
+    assert ev["episodes"] == 4 and ev["mean_length"] == 200.0
+    assert set(ev["percentiles"]) == {"25", "50", "75"}
+    assert ev["normalization"]["reference_policy"] == "uniform random actions"
+    assert ev["control_hz"] == pytest.approx(20.0) and ev["chunk_usage"] == 0.0
+    # normalised value recomputed from its parts
+    n = ev["normalization"]
+    assert ev["normalized_mean"] == pytest.approx((ev["mean"] - n["reference_return"]) / (n["expert_return"] - n["reference_return"]))

@@ -1,0 +1,45 @@
+"""PPO expert training: a run survives a kill and resumes from its atomic checkpoint."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+SCRIPT = r"""
+import sys
+from dataclasses import replace
+from chunkrl.experts.ppo import preset, train_expert
+cfg = replace(preset("pendulum"), hidden=(16, 16), total_timesteps=int(sys.argv[2]), n_steps=256,
+              checkpoint_every=1024, eval_episodes=2)
+train_expert(cfg, sys.argv[1], resume=sys.argv[3] == "1", progress=False, total_timesteps=int(sys.argv[2]))
+"""
+
+
+def test_kill_then_resume_continues_from_checkpoint(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-c", SCRIPT, str(out), "200000", "0"])
+    deadline = time.time() + 120
+    while not (out / "model.zip").exists() and time.time() < deadline:
+        time.sleep(0.2)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert (out / "model.zip").exists(), "no checkpoint before the kill"
+    before = [json.loads(l) for l in (out / "train_log.jsonl").read_text().splitlines()]
+    assert before and before[-1]["timesteps"] < 200000
+    from stable_baselines3 import PPO
+
+    done_at_kill = PPO.load(out / "model.zip").num_timesteps
+    assert done_at_kill >= 1024
+    subprocess.run([sys.executable, "-c", SCRIPT, str(out), str(done_at_kill + 2048), "1"], check=True, timeout=300)
+    after = [json.loads(l) for l in (out / "train_log.jsonl").read_text().splitlines()]
+    assert after[: len(before)] == before  # nothing lost
+    assert PPO.load(out / "model.zip").num_timesteps == done_at_kill + 2048
+    assert all(r["timesteps"] > done_at_kill for r in after[len(before):])
+    for name in ("actor.safetensors", "critic.safetensors", "reference.json", "config.json"):
+        assert (out / name).exists()
+    assert len(list((out / "sb3_log").glob("segment-*"))) == 2
