@@ -38,15 +38,6 @@ def cmd_train_expert(args) -> int:
     return 0
 
 
-def _resolve_reference(task: str | None, policy: str | None):
-    """reference.json for normalisation: the task's shipped one."""
-    from chunkrl.shipped import shipped_reference
-
-    if task is None:
-        return None
-    return shipped_reference(task)
-
-
 def cmd_evaluate(args) -> int:
     from chunkrl.envs import make_env
     from chunkrl.evaluation.evaluate import run_episodes, write_eval
@@ -55,13 +46,85 @@ def cmd_evaluate(args) -> int:
     env = make_env(args.task, env_id=args.env_id)
     executor, desc = build_executor(args, env)
     result = run_episodes(env, executor, args.episodes, args.seed)
-    reference = _resolve_reference(args.task, args.policy) if args.task else None
+    reference = _reference_or_none(args.task)
     summary = result.summary(reference)
     path = write_eval(Path(args.out), summary, {"task": args.task, "env_id": args.env_id, "seed": args.seed, **desc})
     norm = f", normalised {summary['normalized_mean']:.3f} +- {summary['normalized_stderr']:.3f}" if "normalized_mean" in summary else ""
     print(f"{desc['policy']} [{desc['executor']}]: return {summary['mean']:.2f} +- {summary['stderr']:.2f} "
           f"over {summary['episodes']} episodes{norm}; {summary['control_hz']:.2f} Hz; -> {path}")
     return 0
+
+
+def _distill_config(args, H: int, learner: str):
+    from chunkrl.learners.distill import DistillConfig
+
+    fields = dict(H=H, learner=learner, iterations=args.iterations, steps_per_iteration=args.steps_per_iteration,
+                  noise=args.noise, bootstrap=not args.no_bootstrap, freeze_iterations=args.freeze_iterations,
+                  eval_episodes=args.eval_episodes, seed=args.seed, early_stop=not args.no_early_stop)
+    if args.max_updates is not None:
+        fields["max_updates"] = args.max_updates
+    return DistillConfig(**fields)
+
+
+def _reference_or_none(task):
+    from chunkrl.shipped import shipped_reference
+
+    return shipped_reference(task) if task else None
+
+
+def cmd_distill(args) -> int:
+    from chunkrl.envs import task_spec
+    from chunkrl.learners.run import run_distill
+    from chunkrl.runtime.build import expert_path_for
+
+    if args.task:
+        task_spec(args.task)
+    cfg = _distill_config(args, args.H, args.learner)
+    expert_path = expert_path_for(args, None)
+    show = (lambda r: print(f"it {r['iteration']:3d} steps {r['env_steps']:7d} D {r['dataset_size']:6d} "
+                            f"loss {r['loss']:.4f} eval {r['eval_mean']:9.2f} +- {r['eval_stderr']:6.2f} "
+                            f"(expert {r['expert_mean']:.2f} +- {r['expert_stderr']:.2f})", flush=True))
+    res = run_distill(cfg, Path(args.out), args.task, args.env_id, expert_path, args.final_episodes,
+                      progress=None if args.quiet else show, reference=_reference_or_none(args.task))
+    norm = f" normalised {res['normalized_mean']:.3f} +- {res['normalized_stderr']:.3f}" if "normalized_mean" in res else ""
+    print(f"H={cfg.H} {cfg.learner}: return {res['mean']:.2f} +- {res['stderr']:.2f} over {res['episodes']} episodes"
+          f"{norm}; expert {res['expert_same_seeds']['mean']:.2f} +- {res['expert_same_seeds']['stderr']:.2f}; "
+          f"matches expert: {res['matches_expert']}; {res['control_hz']:.2f} Hz; -> {args.out}")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from chunkrl.evaluation.sweep import run_sweep
+
+    run_sweep(args)
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from chunkrl.evaluation.plots import plot_sweep
+
+    for path in plot_sweep(Path(args.sweep)):
+        print(path)
+    return 0
+
+
+def _add_distill_args(d, single: bool) -> None:
+    d.add_argument("--task", help="task name")
+    d.add_argument("--env-id", help="any gymnasium id instead of --task (then --expert is required)")
+    d.add_argument("--expert", help="expert dir or SB3 .zip (default: the task's shipped expert)")
+    d.add_argument("--iterations", type=_positive_int, default=30, help="maximum learning iterations (default 30)")
+    d.add_argument("--steps-per-iteration", type=_positive_int, default=1000, help="roll-out env steps per iteration")
+    d.add_argument("--noise", default="repeat", choices=["repeat", "student", "stochastic"],
+                   help="RBCSS non-expert action (default repeat)")
+    d.add_argument("--no-bootstrap", action="store_true", help="random init instead of copying the expert")
+    d.add_argument("--freeze-iterations", type=int, default=2, help="k: iterations the copied weights stay frozen")
+    d.add_argument("--max-updates", type=_positive_int, help="cap on gradient steps per iteration (default 2000)")
+    d.add_argument("--eval-episodes", type=_positive_int, default=20, help="episodes per iteration's evaluation")
+    d.add_argument("--final-episodes", type=_positive_int, default=100, help="episodes of the final evaluation")
+    d.add_argument("--no-early-stop", action="store_true", help="run all iterations")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--out", required=True, help="output directory (must be new)")
+    d.add_argument("--quiet", action="store_true", help="no per-iteration lines")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -95,15 +158,45 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--episodes", type=_positive_int, default=100, help="episodes (default 100)")
     e.add_argument("--seed", type=int, default=10_000, help="episode i uses seed + i (default 10000)")
     e.add_argument("--out", required=True, help="output directory for eval.json")
+    e.add_argument("--expert", help="single-step expert for --executor repeat (default: the policy's own)")
     e.set_defaults(func=cmd_evaluate)
+
+    d = sub.add_parser("distill", help="learn a chunk policy pi^H from an expert (bc, dagger, dass, rbcss)",
+                       description="Learn a chunk policy pi^H from a single-step expert; writes OUT/policy.safetensors, "
+                                   "log.jsonl, config.json and eval.json.")
+    d.add_argument("--H", type=_positive_int, required=True, help="chunk size")
+    d.add_argument("--learner", default="rbcss", choices=["bc", "dagger", "dass", "rbcss"], help="default rbcss")
+    _add_distill_args(d, single=True)
+    d.set_defaults(func=cmd_distill)
+
+    w = sub.add_parser("sweep", help="distil over H x learner, add the action-repeat baseline, write table + figures",
+                       description="Sweep chunk sizes and learners at one env-step budget; writes results.csv, "
+                                   "results.md and the figures (Figs. 6.2-6.4, 6.7) as PNGs.")
+    w.add_argument("--H", type=_positive_int, nargs="+", required=True, help="chunk sizes")
+    w.add_argument("--learners", nargs="+", default=["bc", "dagger", "dass", "rbcss"], choices=["bc", "dagger", "dass", "rbcss"])
+    w.add_argument("--bootstrap-ablation-H", type=_positive_int, help="also run RBCSS without bootstrap at this H (Fig. 6.7)")
+    _add_distill_args(w, single=False)
+    w.set_defaults(func=cmd_sweep)
+
+    pl = sub.add_parser("plot", help="redraw a sweep's figures from its logged files",
+                        description="Redraw the PNG figures of a sweep directory from its log files.")
+    pl.add_argument("--sweep", required=True, help="sweep directory")
+    pl.set_defaults(func=cmd_plot)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
+    import os
+
+    import torch
+
+    # Small MLPs: one thread is fastest (1.2 ms vs 5.3 ms per update with two threads
+    # while another process runs, measured on this 2-core machine). CHUNKRL_THREADS overrides.
+    torch.set_num_threads(int(os.environ.get("CHUNKRL_THREADS", "1")))
     parser = build_parser()
     args = parser.parse_args(argv)
-    if getattr(args, "task", None) is None and getattr(args, "env_id", None) is None and args.command == "evaluate":
-        parser.error("evaluate needs --task or --env-id")
+    if getattr(args, "task", None) is None and getattr(args, "env_id", None) is None and args.command in ("evaluate", "distill", "sweep"):
+        parser.error(f"{args.command} needs --task or --env-id")
     try:
         return int(args.func(args) or 0)
     except ChunkRLError as exc:

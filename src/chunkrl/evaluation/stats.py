@@ -36,4 +36,4 @@ def normalise(value: float, ref_return: float, expert_return: float) -> float:
 
 def matches_expert(student: ReturnStats, expert: ReturnStats) -> bool:
     """Thesis §6.2 early stop: student mean >= expert mean with std err <= the expert's."""
-    return student.mean >= expert.mean and student.stderr <= expert.stderr
+    return bool(student.mean >= expert.mean and student.stderr <= expert.stderr)

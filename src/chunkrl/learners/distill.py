@@ -142,7 +142,7 @@ def distill(cfg: DistillConfig, expert: Expert, make_env: Callable[[], gym.Env],
             "collect_s": t_train - t_collect, "train_s": t_eval - t_train, "eval_s": time.time() - t_eval,
             "wall_s": time.time() - t0,
         }
-        rec["matches_expert"] = matches_expert(ev, expert_stats)
+        rec["matches_expert"] = bool(matches_expert(ev, expert_stats))
         records.append(rec)
         if out is not None:
             student.save(Path(out) / "policy.safetensors")

@@ -38,7 +38,7 @@ class ChunkRegression:
                 loss.backward()
                 self.policy.mask_frozen_grads()  # bootstrap: copied connections stay fixed
                 self.opt.step()
-                losses.append(float(loss))
+                losses.append(float(loss.detach()))
                 updates += 1
                 if self.max_updates is not None and updates >= self.max_updates:
                     break

@@ -1,0 +1,109 @@
+"""Figures of thesis ch. 6 drawn only from a sweep's logged files (rerun: ``chunkrl plot``)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def _logs(sweep: Path) -> dict[str, list[dict]]:
+    out = {}
+    for log in sorted(Path(sweep).glob("*/log.jsonl")):
+        out[log.parent.name] = [json.loads(l) for l in log.read_text().splitlines() if l.strip()]
+    return out
+
+
+def _norm(reference: dict | None):
+    if reference is None:
+        return lambda v: v, "return"
+    ref, exp = reference["reference"]["mean"], reference["expert"]["mean"]
+    return (lambda v: (np.asarray(v) - ref) / (exp - ref)), "normalised return"
+
+
+def _reference(sweep: Path) -> dict | None:
+    for ev in Path(sweep).glob("*/eval.json"):
+        n = json.loads(ev.read_text()).get("normalization")
+        if n:
+            return {"reference": {"mean": n["reference_return"]}, "expert": {"mean": n["expert_return"]}}
+    return None
+
+
+def plot_sweep(sweep: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from chunkrl.evaluation.sweep import collect_rows, write_table
+
+    sweep = Path(sweep)
+    write_table(sweep)
+    logs = _logs(sweep)
+    rows = collect_rows(sweep)
+    norm, ylabel = _norm(_reference(sweep))
+    paths = []
+
+    # Fig. 6.2: RBCSS learning curves per H (mean +- s.e., 25/50/75 percentiles).
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name, recs in logs.items():
+        if not name.endswith("-rbcss"):
+            continue
+        it = [r["iteration"] for r in recs]
+        m, se = norm([r["eval_mean"] for r in recs]), [r["eval_stderr"] for r in recs]
+        scale = norm(1.0) - norm(0.0)
+        line, = ax.plot(it, m, label=name.split("-")[0])
+        ax.fill_between(it, m - np.abs(scale) * np.array(se), m + np.abs(scale) * np.array(se), alpha=0.2, color=line.get_color())
+        for q, style in (("25", ":"), ("50", "--"), ("75", ":")):
+            ax.plot(it, norm([r["eval_percentiles"][q] for r in recs]), style, color=line.get_color(), lw=0.7)
+    ax.set(xlabel="RBCSS iteration", ylabel=ylabel, title="Fig. 6.2: learning curves (RBCSS, chunk-only)")
+    ax.legend(fontsize=7)
+    paths.append(_save(fig, sweep / "fig6_2_learning_curves.png"))
+
+    # Fig. 6.3: final normalised return against H for each learner and action repeat (+- 1 std).
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for learner in sorted({r["learner"] for r in rows}):
+        sel = [r for r in rows if r["learner"] == learner and r["normalized_mean"] is not None]
+        if not sel:
+            continue
+        Hs = [r["H"] for r in sel]
+        span = sel[0]["normalized_stderr"] / sel[0]["stderr"] if sel[0]["stderr"] else 0.0
+        ax.errorbar(Hs, [r["normalized_mean"] for r in sel], yerr=[r["std"] * span for r in sel],
+                    marker="o", capsize=3, label=learner)
+    ax.axhline(1.0, color="k", lw=0.6)
+    ax.set(xlabel="chunk size H", ylabel="normalised return", title="Fig. 6.3: chunk-only performance at equal env steps")
+    ax.legend(fontsize=7)
+    paths.append(_save(fig, sweep / "fig6_3_performance_vs_H.png"))
+
+    # Fig. 6.4: iterations RBCSS needed to reach expert level, per H.
+    fig, ax = plt.subplots(figsize=(6, 4))
+    sel = [r for r in rows if r["learner"] == "rbcss"]
+    ax.bar([str(r["H"]) for r in sel], [r["early_stopped_at"] or 0 for r in sel],
+           color=["C0" if r["early_stopped_at"] else "lightgrey" for r in sel])
+    ax.set(xlabel="chunk size H", ylabel="iterations to expert level (grey: not reached)",
+           title="Fig. 6.4: RBCSS iterations to expert level")
+    paths.append(_save(fig, sweep / "fig6_4_iterations_vs_H.png"))
+
+    # Fig. 6.7: bootstrap vs no bootstrap.
+    nob = [n for n in logs if n.endswith("-nobootstrap")]
+    if nob:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for name in nob + [n.replace("-nobootstrap", "") for n in nob]:
+            if name in logs:
+                recs = logs[name]
+                ax.plot([r["env_steps"] for r in recs], norm([r["eval_mean"] for r in recs]), marker=".",
+                        label="no bootstrap" if name.endswith("nobootstrap") else "bootstrap")
+        ax.set(xlabel="environment steps", ylabel=ylabel, title=f"Fig. 6.7: bootstrap ({nob[0].split('-')[0]})")
+        ax.legend()
+        paths.append(_save(fig, sweep / "fig6_7_bootstrap.png"))
+    return paths
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path

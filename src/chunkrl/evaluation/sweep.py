@@ -1,0 +1,99 @@
+"""Sweep H x learner at one roll-out budget, plus the action-repeat baseline; one table."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import replace
+from pathlib import Path
+
+from chunkrl.envs import make_env
+from chunkrl.errors import ChunkRLError
+from chunkrl.evaluation.evaluate import run_episodes, write_eval
+from chunkrl.experts.expert import load_expert
+from chunkrl.nets import atomic_write_bytes
+from chunkrl.runtime.executors import ActionRepeatExecutor
+
+COLUMNS = ["H", "learner", "normalized_mean", "normalized_stderr", "mean", "stderr", "std", "episodes",
+           "matches_expert", "early_stopped_at", "iterations_run", "env_steps", "label_steps", "control_hz", "wall_s"]
+
+
+def run_sweep(args) -> None:
+    from chunkrl.cli import _distill_config, _reference_or_none
+    from chunkrl.learners.run import run_distill
+    from chunkrl.runtime.build import expert_path_for
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    expert_path = expert_path_for(args, None)
+    reference = _reference_or_none(args.task)
+    jobs = [(H, learner, True) for H in args.H for learner in args.learners]
+    if args.bootstrap_ablation_H:
+        jobs.append((args.bootstrap_ablation_H, "rbcss", False))
+    for H, learner, boot in jobs:
+        name = f"H{H}-{learner}" + ("" if boot else "-nobootstrap")
+        run_dir = out / name
+        if (run_dir / "eval.json").is_file():
+            print(f"{name}: done already, kept", flush=True)
+            continue
+        if run_dir.exists():  # an interrupted run: start it again
+            import shutil
+
+            shutil.rmtree(run_dir)
+        cfg = _distill_config(args, H, learner)
+        if not boot:
+            cfg = replace(cfg, bootstrap=False)
+        res = run_distill(cfg, run_dir, args.task, args.env_id, expert_path, args.final_episodes, reference=reference)
+        print(f"{name}: norm {res.get('normalized_mean', float('nan')):.3f} +- {res.get('normalized_stderr', float('nan')):.3f} "
+              f"matches {res['matches_expert']} it {res['iterations_run']} {res['wall_s']:.0f}s", flush=True)
+    # Action-repeat baseline: the expert queried every H steps, its action held H steps.
+    env = make_env(args.task, env_id=args.env_id)
+    expert = load_expert(expert_path, env)
+    for H in sorted(set(args.H)):
+        run_dir = out / f"H{H}-repeat"
+        if (run_dir / "eval.json").is_file():
+            continue
+        ev = run_episodes(env, ActionRepeatExecutor(expert.act, H), args.final_episodes, 2_000_000 + args.seed)
+        write_eval(run_dir, ev.summary(reference), {"H": H, "learner": "repeat", "executor": "repeat"})
+    write_table(out)
+    from chunkrl.evaluation.plots import plot_sweep
+
+    for p in plot_sweep(out):
+        print(p)
+
+
+def collect_rows(sweep: Path) -> list[dict]:
+    rows = []
+    for ev_path in sorted(Path(sweep).glob("*/eval.json")):
+        ev = json.loads(ev_path.read_text())
+        learner = ev.get("learner", "?")
+        cfg_path = ev_path.parent / "config.json"
+        if cfg_path.is_file() and not json.loads(cfg_path.read_text())["config"].get("bootstrap", True):
+            learner += "-nobootstrap"
+        rows.append({**{k: ev.get(k) for k in COLUMNS}, "learner": learner, "run": ev_path.parent.name})
+    rows.sort(key=lambda r: (r["H"], r["learner"]))
+    return rows
+
+
+def write_table(sweep: Path) -> tuple[Path, Path]:
+    rows = collect_rows(sweep)
+    if not rows:
+        raise ChunkRLError(f"no finished runs under {sweep}")
+    import io
+
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=COLUMNS + ["run"])
+    w.writeheader()
+    w.writerows(rows)
+    csv_path = Path(sweep) / "results.csv"
+    atomic_write_bytes(csv_path, buf.getvalue().encode())
+    fmt = lambda v, p=3: "-" if v is None else (f"{v:.{p}f}" if isinstance(v, float) else str(v))
+    lines = ["| H | learner | normalised return +- s.e. | return +- s.e. | matches expert | stopped at it. | env steps | control Hz |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['H']} | {r['learner']} | {fmt(r['normalized_mean'])} +- {fmt(r['normalized_stderr'])} | "
+                     f"{fmt(r['mean'], 1)} +- {fmt(r['stderr'], 1)} | {fmt(r['matches_expert'])} | "
+                     f"{fmt(r['early_stopped_at'])} | {fmt(r['env_steps'])} | {fmt(r['control_hz'], 2)} |")
+    md_path = Path(sweep) / "results.md"
+    atomic_write_bytes(md_path, ("\n".join(lines) + "\n").encode())
+    return csv_path, md_path
