@@ -53,7 +53,7 @@ def plot_sweep(sweep: Path) -> list[Path]:
         it = [r["iteration"] for r in recs]
         m, se = norm([r["eval_mean"] for r in recs]), [r["eval_stderr"] for r in recs]
         scale = norm(1.0) - norm(0.0)
-        line, = ax.plot(it, m, label=name.split("-")[0])
+        line, = ax.plot(it, m, marker=".", label=name.split("-")[0])
         ax.fill_between(it, m - np.abs(scale) * np.array(se), m + np.abs(scale) * np.array(se), alpha=0.2, color=line.get_color())
         for q, style in (("25", ":"), ("50", "--"), ("75", ":")):
             ax.plot(it, norm([r["eval_percentiles"][q] for r in recs]), style, color=line.get_color(), lw=0.7)

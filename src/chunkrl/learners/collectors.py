@@ -34,6 +34,8 @@ class CollectStats:
     rollout_steps: int = 0
     label_steps: int = 0
     """Extra simulator steps spent on multi-step labels from restored states (DAgger)."""
+    perturbed_steps: int = 0
+    """RBCSS roll-out steps that applied the non-expert action."""
 
 
 def _chunks(segments: list[Segment], H: int, obs_dim: int, act_dim: int) -> ChunkBatch:
@@ -122,7 +124,16 @@ def rbcss_perturb_probability(j: int, p: float, H: int) -> float:
 def collect_rbcss(cursor: EnvCursor, expert: Expert, student: ChunkPolicy, steps: int,
                   rng: np.random.Generator, stats: CollectStats, *, p: float = 0.8,
                   segment_length: int = 32, noise: str = "repeat") -> ChunkBatch:
-    """Algorithm 1, lines 8-20.
+    """Algorithm 1, lines 8-20: the scheduled roll-out, then contiguous expert chunks (line 20)."""
+    segments = rbcss_rollout(cursor, expert, student, steps, rng, stats, p=p,
+                             segment_length=segment_length, noise=noise)
+    return _chunks(segments, student.H, expert.obs_dim, expert.act_dim)
+
+
+def rbcss_rollout(cursor: EnvCursor, expert: Expert, student: ChunkPolicy, steps: int,
+                  rng: np.random.Generator, stats: CollectStats, *, p: float = 0.8,
+                  segment_length: int = 32, noise: str = "repeat") -> list[Segment]:
+    """Algorithm 1, lines 8-19.
 
     Reading of the pseudo-code: the inner loop runs over n = ``segment_length`` steps
     (Table 6.2: 32) and restarts its step counter j every n steps, so that one iteration
@@ -144,6 +155,7 @@ def collect_rbcss(cursor: EnvCursor, expert: Expert, student: ChunkPolicy, steps
     while done_steps < steps:
         perturb = rng.uniform() < rbcss_perturb_probability(j, p, H)  # line 10
         length = int(rng.integers(1, H + 1)) if perturb else H  # U(1, H) burst, or H expert steps
+        length = min(length, steps - done_steps)  # the iteration's step budget is exact
         plan = list(student.predict_chunk(cursor.obs[None])[0]) if perturb and noise == "student" else []
         executed = 0
         for k in range(length):
@@ -158,6 +170,7 @@ def collect_rbcss(cursor: EnvCursor, expert: Expert, student: ChunkPolicy, steps
                 a, label = expert.sample(obs[None], rng)[0], np.full_like(last_action, np.nan)
             ended = _step(cursor, rec, obs, a, label, not perturb)
             executed += 1
+            stats.perturbed_steps += int(perturb)
             last_action = a
             if ended:
                 last_action = expert.act(cursor.obs[None])[0]
@@ -167,7 +180,7 @@ def collect_rbcss(cursor: EnvCursor, expert: Expert, student: ChunkPolicy, steps
         if j > segment_length:  # a new n-step loop: the schedule restarts
             j = 1
     stats.rollout_steps += done_steps
-    return _chunks(rec.finish(), H, expert.obs_dim, expert.act_dim)
+    return rec.finish()
 
 
 def _step(cursor: EnvCursor, rec: SegmentRecorder, obs, a, label, is_expert: bool) -> bool:
