@@ -108,6 +108,29 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def cmd_fit_value(args) -> int:
+    from chunkrl.runtime.build import expert_path_for
+    from chunkrl.value.chunked_value import ChunkedValueConfig
+    from chunkrl.value.run import run_fit_value
+
+    cfg = ChunkedValueConfig(episodes=args.episodes, epochs=args.epochs, seed=args.seed)
+    m = run_fit_value(Path(args.policy), Path(args.out), args.task, args.env_id,
+                      expert_path_for(args, Path(args.policy)), cfg)
+    print(f"V_c fitted on {m['samples']} states: held-out MSE {m['val_mse']:.4g} (target std {m['target_std']:.4g}) -> {args.out}")
+    return 0
+
+
+def cmd_rho_sweep(args) -> int:
+    from chunkrl.value.run import run_rho_sweep
+
+    for rho in args.rhos:
+        if not 0.0 < rho < 1.0:
+            raise ChunkRLError(f"rho must be in (0, 1), got {rho}")
+    for p in run_rho_sweep(args):
+        print(p)
+    return 0
+
+
 def _add_distill_args(d, single: bool) -> None:
     d.add_argument("--task", help="task name")
     d.add_argument("--env-id", help="any gymnasium id instead of --task (then --expert is required)")
@@ -151,14 +174,19 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--task", help=f"task name ({tasks})")
     e.add_argument("--env-id", help="any gymnasium id instead of --task (no normalisation)")
     e.add_argument("--policy", help="expert dir, SB3 .zip or chunk-policy dir (default: the shipped expert)")
-    e.add_argument("--executor", default="single", choices=["single", "fixed", "repeat", "receding"],
+    e.add_argument("--executor", default="single", choices=["single", "fixed", "repeat", "receding", "adaptive", "variable"],
                    help="how the policy is queried (default single)")
     e.add_argument("--H", type=_positive_int, help="chunk length for repeat / receding executors")
     e.add_argument("--n-action-steps", type=_positive_int, help="receding horizon: actions run per query")
     e.add_argument("--episodes", type=_positive_int, default=100, help="episodes (default 100)")
     e.add_argument("--seed", type=int, default=10_000, help="episode i uses seed + i (default 10000)")
     e.add_argument("--out", required=True, help="output directory for eval.json")
-    e.add_argument("--expert", help="single-step expert for --executor repeat (default: the policy's own)")
+    e.add_argument("--expert", help="single-step expert for repeat/adaptive/variable (default: the policy's own)")
+    e.add_argument("--value", help="chunked-value dir (from fit-value) for --executor adaptive|variable")
+    e.add_argument("--rho", type=float, help="regret threshold ratio in (0, 1) (Algorithm 2)")
+    e.add_argument("--H-max", type=_positive_int, help="variable executor: longest prefix considered")
+    e.add_argument("--scale", default="max0", choices=["max0", "abs"],
+                   help="threshold rho*max(V_o,0) (Algorithm 2) or rho*|V_o| (negative-value tasks)")
     e.set_defaults(func=cmd_evaluate)
 
     d = sub.add_parser("distill", help="learn a chunk policy pi^H from an expert (bc, dagger, dass, rbcss)",
@@ -178,6 +206,34 @@ def build_parser() -> argparse.ArgumentParser:
     _add_distill_args(w, single=False)
     w.set_defaults(func=cmd_sweep)
 
+    f = sub.add_parser("fit-value", help="fit the chunked value V_c^h (Eq. 5.1) for a chunk policy",
+                       description="Fit V_c^h, h = 1..H, from pi^H roll-outs with the expert's V_o bootstrap (Eq. 5.1).")
+    f.add_argument("--task")
+    f.add_argument("--env-id")
+    f.add_argument("--policy", required=True, help="chunk-policy dir (from distill)")
+    f.add_argument("--expert", help="expert with V_o (default: the one the policy was distilled from)")
+    f.add_argument("--episodes", type=_positive_int, default=30, help="pi^H roll-outs (default 30)")
+    f.add_argument("--epochs", type=_positive_int, default=100)
+    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--out", required=True)
+    f.set_defaults(func=cmd_fit_value)
+
+    r = sub.add_parser("rho-sweep", help="adaptive / variable executors over rho: table + Figs. 6.8-6.9",
+                       description="Evaluate adaptive and variable-length chunking over rho; writes rho_sweep.json/.md and PNGs.")
+    r.add_argument("--task")
+    r.add_argument("--env-id")
+    r.add_argument("--policy", required=True)
+    r.add_argument("--value", required=True)
+    r.add_argument("--expert")
+    r.add_argument("--rhos", type=float, nargs="+", default=[0.02, 0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 0.9])
+    r.add_argument("--executors", nargs="+", default=["adaptive", "variable"], choices=["adaptive", "variable"])
+    r.add_argument("--H-max", type=_positive_int)
+    r.add_argument("--scale", default="max0", choices=["max0", "abs"])
+    r.add_argument("--episodes", type=_positive_int, default=100)
+    r.add_argument("--seed", type=int, default=10_000)
+    r.add_argument("--out", required=True)
+    r.set_defaults(func=cmd_rho_sweep)
+
     pl = sub.add_parser("plot", help="redraw a sweep's figures from its logged files",
                         description="Redraw the PNG figures of a sweep directory from its log files.")
     pl.add_argument("--sweep", required=True, help="sweep directory")
@@ -195,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(int(os.environ.get("CHUNKRL_THREADS", "1")))
     parser = build_parser()
     args = parser.parse_args(argv)
-    if getattr(args, "task", None) is None and getattr(args, "env_id", None) is None and args.command in ("evaluate", "distill", "sweep"):
+    if getattr(args, "task", None) is None and getattr(args, "env_id", None) is None and args.command in ("evaluate", "distill", "sweep", "fit-value", "rho-sweep"):
         parser.error(f"{args.command} needs --task or --env-id")
     try:
         return int(args.func(args) or 0)

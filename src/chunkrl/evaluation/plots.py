@@ -107,3 +107,54 @@ def _save(fig, path: Path) -> Path:
 
     plt.close(fig)
     return path
+
+
+def plot_rho_sweep(out: Path) -> list[Path]:
+    """Fig. 6.9 (performance and chunk usage against rho), control Hz, Fig. 6.8 (regret trace)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from chunkrl.value.run import write_rho_table
+
+    out = Path(out)
+    data = json.loads((out / "rho_sweep.json").read_text())
+    rows = data["rows"]
+    key = "normalized_mean" if "normalized_mean" in rows[0] else "mean"
+    ekey = "normalized_stderr" if key == "normalized_mean" else "stderr"
+    fixed = next(r for r in rows if r["executor"] == "fixed")
+    paths = [write_rho_table(out)]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for kind, color in (("adaptive", "C2"), ("variable", "C1")):
+        sel = [r for r in rows if r["executor"] == kind]
+        if not sel:
+            continue
+        rho = np.array([r["rho"] for r in sel])
+        m, e = np.array([r[key] for r in sel]), np.array([r[ekey] for r in sel])
+        axes[0].plot(rho, m, marker="o", color=color, label=f"{kind}: performance")
+        axes[0].fill_between(rho, m - e, m + e, color=color, alpha=0.2)
+        axes[0].plot(rho, [r["chunk_usage"] for r in sel], marker="s", ls="--", color=color, alpha=0.7,
+                     label=f"{kind}: chunk-action usage")
+        axes[1].plot(rho, [r["control_hz"] for r in sel], marker="o", color=color, label=kind)
+    axes[0].axhline(fixed[key], color="purple", ls="--", label=f"chunk-only H={fixed['H']}")
+    axes[0].set(xlabel="rho", ylabel=key.replace("_", " ") + " / usage", title="Fig. 6.9: adaptive chunking vs rho")
+    axes[0].legend(fontsize=7)
+    axes[1].axhline(fixed["control_hz"], color="purple", ls="--", label="chunk-only")
+    expert = next(r for r in rows if r["executor"] == "expert")
+    axes[1].axhline(expert["control_hz"], color="k", ls=":", label="single-step expert")
+    axes[1].set(xlabel="rho", ylabel="effective control frequency (Hz)", title="queries per simulated second")
+    axes[1].legend(fontsize=7)
+    paths.append(_save(fig, out / "fig6_9_rho_sweep.png"))
+    trace = json.loads((out / "regret_trace.json").read_text())
+    fig, ax = plt.subplots(figsize=(9, 3.8))
+    d = trace["decisions"]
+    ax.scatter([x["t"] for x in d], [x["regret"] for x in d], marker="x", color="red", s=14, label="regret V_o - V_c")
+    ax.set(xlabel="control step", ylabel="regret", title=f"Fig. 6.8: regret along one episode (rho={trace['rho']})")
+    if trace.get("elevation") and trace["elevation"][0] is not None:
+        ax2 = ax.twinx()
+        ax2.plot(trace["elevation"], color="grey", lw=0.8, label="elevation h")
+        ax2.set_ylabel("elevation above terrain (m)")
+    ax.legend(fontsize=7, loc="upper left")
+    paths.append(_save(fig, out / "fig6_8_regret_trace.png"))
+    return paths

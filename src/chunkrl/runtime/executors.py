@@ -126,3 +126,80 @@ class ActionRepeatExecutor(_PlanQueue):
             a = np.asarray(self.act_fn(np.asarray(obs, np.float32)[None]))[0]
             self.commit(np.repeat(a[None], self.H, axis=0))
         return self.pop()
+
+
+def regret_threshold(v_o: float, rho: float, scale: str = "max0") -> float:
+    """Algorithm 2, line 4: rho * max(V_o, 0). ``scale="abs"`` uses rho * |V_o| instead,
+    for tasks whose values are all negative (Pendulum), where max(V_o, 0) = 0 makes the
+    rule independent of rho."""
+    if scale == "max0":
+        return rho * max(v_o, 0.0)
+    if scale == "abs":
+        return rho * abs(v_o)
+    raise ValueError(f"scale must be 'max0' or 'abs', got {scale!r}")
+
+
+class AdaptiveExecutor(_PlanQueue):
+    """Algorithm 2: one expert step when V_o(s) - V_c(s) > rho * max(V_o(s), 0), else pi^H's chunk."""
+
+    def __init__(self, expert_act: ActFn, v_o, chunk_fn: ChunkFn, v_c, rho: float, scale: str = "max0"):
+        super().__init__()
+        if not 0.0 < rho < 1.0:
+            raise ValueError(f"rho must be in (0, 1), got {rho}")
+        self.expert_act, self.v_o, self.chunk_fn, self.v_c = expert_act, v_o, chunk_fn, v_c
+        self.rho, self.scale = rho, scale
+        self._t = 0
+
+    def reset(self) -> None:
+        super().reset()
+        self._t = 0
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        if self.empty:
+            o = np.asarray(obs, np.float32)[None]
+            v_o = float(self.v_o(o)[0])
+            v_c = float(np.asarray(self.v_c(o)).reshape(-1)[-1])  # V_c of the full chunk
+            r = v_o - v_c  # Eq. 5.2
+            commit = r <= regret_threshold(v_o, self.rho, self.scale)
+            plan = self.chunk_fn(o)[0] if commit else self.expert_act(o)
+            self.stats.decisions.append({"t": self._t, "regret": r, "v_o": v_o, "v_c": v_c, "h": len(plan) if commit else 1})
+            self.commit(plan)
+        self._t += 1
+        return self.pop()
+
+
+class VariableLengthExecutor(_PlanQueue):
+    """Beyond the thesis (ch. 7): commit to the longest prefix h <= H_max of pi^H's chunk whose
+    regret V_o - V_c^h is under the threshold; an expert step when no prefix qualifies."""
+
+    def __init__(self, expert_act: ActFn, v_o, chunk_fn: ChunkFn, v_c_prefixes, rho: float,
+                 H_max: int | None = None, scale: str = "max0"):
+        super().__init__()
+        if not 0.0 < rho < 1.0:
+            raise ValueError(f"rho must be in (0, 1), got {rho}")
+        self.expert_act, self.v_o, self.chunk_fn, self.v_c = expert_act, v_o, chunk_fn, v_c_prefixes
+        self.rho, self.H_max, self.scale = rho, H_max, scale
+        self._t = 0
+
+    def reset(self) -> None:
+        super().reset()
+        self._t = 0
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        if self.empty:
+            o = np.asarray(obs, np.float32)[None]
+            v_o = float(self.v_o(o)[0])
+            v_c = np.asarray(self.v_c(o)).reshape(-1)  # V_c^h, h = 1..H
+            if self.H_max is not None:
+                v_c = v_c[: self.H_max]
+            regrets = v_o - v_c
+            ok = np.nonzero(regrets <= regret_threshold(v_o, self.rho, self.scale))[0]
+            if len(ok) and ok[-1] + 1 >= 2:
+                h = int(ok[-1]) + 1  # the longest qualifying prefix
+                plan = self.chunk_fn(o)[0][:h]
+            else:
+                h, plan = 1, self.expert_act(o)
+            self.stats.decisions.append({"t": self._t, "regret": float(regrets[h - 1]), "v_o": v_o, "h": h})
+            self.commit(plan)
+        self._t += 1
+        return self.pop()

@@ -1,0 +1,111 @@
+"""fit-value and the rho sweep (thesis §6.3, Figs. 6.8-6.9)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from chunkrl.envs import make_env
+from chunkrl.errors import ChunkRLError
+from chunkrl.evaluation.evaluate import run_episodes, write_eval
+from chunkrl.experts.expert import load_expert
+from chunkrl.nets import atomic_write_bytes, atomic_write_json
+from chunkrl.policies.chunk_policy import ChunkPolicy
+from chunkrl.rundir import prepare_out, write_config
+from chunkrl.runtime.executors import AdaptiveExecutor, FixedChunkExecutor, SingleStepExecutor, VariableLengthExecutor
+from chunkrl.value.chunked_value import ChunkedValue, ChunkedValueConfig, collect_targets, fit_chunked_value
+
+
+def run_fit_value(policy_dir: Path, out: Path, task, env_id, expert_path: Path, cfg: ChunkedValueConfig) -> dict:
+    out = Path(out)
+    prepare_out(out)
+    env = make_env(task, env_id=env_id)
+    policy = ChunkPolicy.load(policy_dir)
+    expert = load_expert(expert_path, env)
+    if not expert.has_value:
+        raise ChunkRLError(f"expert {expert_path} has no V_o; fit one first")
+    X, Y = collect_targets(env, policy.predict_chunk, expert.gamma, expert.value, cfg.episodes, seed=3_000_000 + cfg.seed)
+    vc, metrics = fit_chunked_value(X, Y, expert.gamma, cfg)
+    vc.save(out)
+    write_config(out, cfg, kind="chunked-value", task=task, env_id=env_id, policy=str(Path(policy_dir).resolve()),
+                 expert=str(Path(expert_path).resolve()), gamma=expert.gamma, H=policy.H)
+    atomic_write_json(out / "fit.json", metrics)
+    return metrics
+
+
+def make_adaptive(kind: str, expert, policy: ChunkPolicy, vc: ChunkedValue, rho: float, H_max: int | None, scale: str):
+    if vc.H != policy.H:
+        raise ChunkRLError(f"chunked value has H = {vc.H} but the policy has H = {policy.H}")
+    if kind == "adaptive":
+        return AdaptiveExecutor(expert.act, expert.value, policy.predict_chunk, vc.value, rho, scale)
+    if H_max is not None and H_max > policy.H:
+        raise ChunkRLError(f"--H-max {H_max} exceeds the policy's H = {policy.H}")
+    return VariableLengthExecutor(expert.act, expert.value, policy.predict_chunk, vc.value, rho, H_max, scale)
+
+
+def run_rho_sweep(args) -> list[Path]:
+    from chunkrl.cli import _reference_or_none
+    from chunkrl.runtime.build import expert_path_for
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    env = make_env(args.task, env_id=args.env_id)
+    policy = ChunkPolicy.load(Path(args.policy))
+    vc = ChunkedValue.load(Path(args.value))
+    expert = load_expert(expert_path_for(args, Path(args.policy)), env)
+    reference = _reference_or_none(args.task)
+    seed = args.seed
+    rows = []
+    base = {"fixed": FixedChunkExecutor(policy.predict_chunk), "expert": SingleStepExecutor(expert.act)}
+    for name, ex in base.items():
+        s = run_episodes(env, ex, args.episodes, seed).summary(reference)
+        rows.append({"executor": name, "rho": None, "H": policy.H if name == "fixed" else 1, **_pick(s)})
+    for kind in args.executors:
+        for rho in args.rhos:
+            ex = make_adaptive(kind, expert, policy, vc, rho, args.H_max, args.scale)
+            s = run_episodes(env, ex, args.episodes, seed).summary(reference)
+            lengths = [d["h"] for d in ex.stats.decisions]
+            rows.append({"executor": kind, "rho": rho, "H": policy.H, **_pick(s),
+                         "mean_commit": float(np.mean(lengths))})
+            print(f"{kind} rho={rho}: norm {rows[-1].get('normalized_mean', float('nan')):.3f} usage {s['chunk_usage']:.2f} "
+                  f"{s['control_hz']:.2f} Hz", flush=True)
+    atomic_write_json(out / "rho_sweep.json", {"policy": args.policy, "value": args.value, "episodes": args.episodes,
+                                              "scale": args.scale, "rows": rows})
+    # Fig. 6.8: regret along one episode.
+    trace = _regret_trace(env, expert, policy, vc, args.rhos[len(args.rhos) // 2], args.scale, seed)
+    atomic_write_json(out / "regret_trace.json", trace)
+    from chunkrl.evaluation.plots import plot_rho_sweep
+
+    return plot_rho_sweep(out)
+
+
+def _pick(s: dict) -> dict:
+    keys = ("mean", "stderr", "std", "episodes", "normalized_mean", "normalized_stderr", "chunk_usage", "control_hz",
+            "mean_length", "terminations", "queries")
+    return {k: s[k] for k in keys if k in s}
+
+
+def _regret_trace(env, expert, policy, vc, rho, scale, seed) -> dict:
+    ex = AdaptiveExecutor(expert.act, expert.value, policy.predict_chunk, vc.value, rho, scale)
+    elev = []
+
+    def on_step(i, obs, r, info):
+        elev.append(info.get("elevation"))
+
+    run_episodes(env, ex, 1, seed, on_step=on_step)
+    return {"rho": rho, "decisions": ex.stats.decisions, "elevation": elev}
+
+
+def write_rho_table(out: Path) -> Path:
+    data = json.loads((Path(out) / "rho_sweep.json").read_text())
+    fmt = lambda v, p=3: "-" if v is None else f"{v:.{p}f}"
+    lines = ["| executor | rho | normalised return +- s.e. | return +- s.e. | chunk usage | control Hz |",
+             "|---|---|---|---|---|---|"]
+    for r in data["rows"]:
+        lines.append(f"| {r['executor']} | {fmt(r['rho'], 2)} | {fmt(r.get('normalized_mean'))} +- {fmt(r.get('normalized_stderr'))} | "
+                     f"{fmt(r['mean'], 1)} +- {fmt(r['stderr'], 1)} | {fmt(r['chunk_usage'], 2)} | {fmt(r['control_hz'], 2)} |")
+    path = Path(out) / "rho_sweep.md"
+    atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
+    return path
