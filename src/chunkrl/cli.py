@@ -108,6 +108,41 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def cmd_quickstart(args) -> int:
+    """The README's main job: evaluate the shipped expert, then learn chunk policies."""
+    from chunkrl.envs import make_env, task_spec
+    from chunkrl.evaluation.evaluate import run_episodes, write_eval
+    from chunkrl.experts.expert import load_expert
+    from chunkrl.learners.distill import DistillConfig
+    from chunkrl.learners.run import run_distill
+    from chunkrl.rundir import prepare_out
+    from chunkrl.runtime.executors import SingleStepExecutor
+    from chunkrl.shipped import shipped_expert_dir, shipped_reference
+
+    spec = task_spec(args.task)
+    out = Path(args.out)
+    prepare_out(out, resume=False)
+    env = make_env(args.task)
+    expert_dir = shipped_expert_dir(args.task)
+    reference = shipped_reference(args.task)
+    ex = run_episodes(env, SingleStepExecutor(load_expert(expert_dir, env).act), args.episodes, 10_000)
+    s = ex.summary(reference)
+    write_eval(out / "expert", s, {"task": args.task, "policy": str(expert_dir), "executor": "single"})
+    rows = [("1 (expert)", "ppo", s)]
+    print(f"shipped expert: return {s['mean']:.1f} +- {s['stderr']:.1f} over {s['episodes']} episodes", flush=True)
+    for H in args.H:
+        cfg = DistillConfig(H=H, learner="rbcss", iterations=args.iterations, eval_episodes=20)
+        print(f"learning pi^H with RBCSS, H = {H} ...", flush=True)
+        res = run_distill(cfg, out / f"H{H}-rbcss", args.task, None, expert_dir, args.episodes, reference=reference)
+        rows.append((str(H), "rbcss", res))
+    print(f"\n{'H':>11} | {'learner':7} | {'normalised return':>22} | control Hz")
+    for H, learner, r in rows:
+        print(f"{H:>11} | {learner:7} | {r['normalized_mean']:9.3f} +- {r['normalized_stderr']:.3f}    | "
+              f"{r['control_hz']:6.2f} (of {spec.control_hz:.0f})")
+    print(f"\nruns in {out}; normalised: 0 = uniform random actions, 1 = the shipped expert")
+    return 0
+
+
 def cmd_fit_value(args) -> int:
     from chunkrl.runtime.build import expert_path_for
     from chunkrl.value.chunked_value import ChunkedValueConfig
@@ -205,6 +240,16 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--bootstrap-ablation-H", type=_positive_int, help="also run RBCSS without bootstrap at this H (Fig. 6.7)")
     _add_distill_args(w, single=False)
     w.set_defaults(func=cmd_sweep)
+
+    q = sub.add_parser("quickstart", help="the README's main job: evaluate the expert, learn chunk policies",
+                       description="Evaluate the task's shipped expert, then learn RBCSS chunk policies for a few H "
+                                   "and print H, learner, normalised return +- s.e. and control frequency.")
+    q.add_argument("--task", default="pendulum", help="default pendulum")
+    q.add_argument("--H", type=_positive_int, nargs="+", default=[4, 10], help="chunk sizes (default 4 10)")
+    q.add_argument("--iterations", type=_positive_int, default=8, help="RBCSS iterations per H (default 8)")
+    q.add_argument("--episodes", type=_positive_int, default=100, help="evaluation episodes (default 100)")
+    q.add_argument("--out", default="runs/quickstart", help="output directory (must be new)")
+    q.set_defaults(func=cmd_quickstart)
 
     f = sub.add_parser("fit-value", help="fit the chunked value V_c^h (Eq. 5.1) for a chunk policy",
                        description="Fit V_c^h, h = 1..H, from pi^H roll-outs with the expert's V_o bootstrap (Eq. 5.1).")

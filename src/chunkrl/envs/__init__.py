@@ -22,6 +22,7 @@ class TaskSpec:
 TASKS: dict[str, TaskSpec] = {
     "pendulum": TaskSpec("pendulum", "chunkrl/Pendulum-v1", 20.0),
     "pointmass": TaskSpec("pointmass", "chunkrl/PointMass-v0", 10.0),
+    "humanoid": TaskSpec("humanoid", "chunkrl/HumanoidStones-v0", 60.0),
 }
 
 
@@ -34,6 +35,11 @@ def register_envs() -> None:
         "chunkrl/PointMass-v0",
         entry_point="chunkrl.envs.point_mass:PointMassEnv",
         max_episode_steps=None,  # the env truncates itself at the terrain's end (500 steps)
+    )
+    gym.register(
+        "chunkrl/HumanoidStones-v0",
+        entry_point="chunkrl.envs.humanoid_stones.env:HumanoidStonesEnv",
+        max_episode_steps=None,  # the env truncates itself at 1000 steps
     )
 
 

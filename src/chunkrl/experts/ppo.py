@@ -39,6 +39,13 @@ class PPOExpertConfig:
     learning_rate: float = 3e-4
     lr_decay: bool = False
     """Decay the learning rate linearly to 0 over total_timesteps (stabilises the final policy)."""
+    lr_decay_per_update: float | None = None
+    """ALLSTEPS schedule instead: lr x this factor per PPO update, floored at lr_min."""
+    lr_min: float = 0.0
+    adam_eps: float = 1e-8
+    curriculum: bool = False
+    """Humanoid: start at level 0, step up when the mean training return exceeds curriculum_threshold."""
+    curriculum_threshold: float = 1000.0
     clip_range: float = 0.2
     ent_coef: float = 0.0
     vf_coef: float = 0.5
@@ -66,6 +73,16 @@ PRESETS: dict[str, PPOExpertConfig] = {
         task="pendulum", hidden=(128, 128, 64), n_envs=4, n_steps=1024,
         batch_size=64, gamma=0.9, gae_lambda=0.95, learning_rate=1e-3, lr_decay=True, use_sde=True,
         sde_sample_freq=4, total_timesteps=300_000),
+    # ALLSTEPS's PPO (allsteps.md): 5 x 256, 10 epochs, minibatch 1024, clip 0.2, gamma 0.99,
+    # lambda 0.95, lr 3e-4 x0.99 per update down to 3e-5, Adam eps 1e-5, grad clip 2, no entropy
+    # bonus, value coefficient 1, log-std -1.5. 16 envs x 512 steps per update (ALLSTEPS:
+    # 100 x 400 = 40k) to fit two cores; the lr decay is rescaled to the same per-step rate.
+    # Budget 60M steps as in the ALLSTEPS logs. SB3's Gaussian mean is not tanh-bounded.
+    "humanoid": PPOExpertConfig(
+        task="humanoid", hidden=(256,) * 5, total_timesteps=60_000_000, n_envs=16, n_steps=512,
+        batch_size=1024, n_epochs=10, gamma=0.99, gae_lambda=0.95, learning_rate=3e-4,
+        lr_decay_per_update=0.99 ** (16 * 512 / 40_000), lr_min=3e-5,  # x0.99 per 40k steps, as ALLSTEPS adam_eps=1e-5, max_grad_norm=2.0, ent_coef=0.0, vf_coef=1.0,
+        log_std_init=-1.5, curriculum=True, checkpoint_every=100_000, eval_episodes=20),
     "pointmass": PPOExpertConfig(
         task="pointmass", hidden=(256, 256, 256), total_timesteps=1_500_000, n_envs=8, n_steps=512,
         batch_size=256, gamma=0.99, gae_lambda=0.95, learning_rate=3e-4, lr_decay=True, log_std_init=-1.0),
@@ -78,7 +95,22 @@ def preset(task: str) -> PPOExpertConfig:
     return PRESETS[task]
 
 
+class PerUpdateDecay:
+    """lr_u = max(lr0 * factor^u, lr_min), u = PPO updates done (from SB3's progress_remaining)."""
+
+    def __init__(self, lr0: float, factor: float, lr_min: float, total_timesteps: int, steps_per_update: int):
+        self.lr0, self.factor, self.lr_min = lr0, factor, lr_min
+        self.total, self.per_update = total_timesteps, steps_per_update
+
+    def __call__(self, progress_remaining: float) -> float:
+        updates = (1.0 - progress_remaining) * self.total / self.per_update
+        return max(self.lr0 * self.factor ** updates, self.lr_min)
+
+
 def _lr(cfg: PPOExpertConfig):
+    if cfg.lr_decay_per_update is not None:
+        return PerUpdateDecay(cfg.learning_rate, cfg.lr_decay_per_update, cfg.lr_min, cfg.total_timesteps,
+                              cfg.n_envs * cfg.n_steps)
     if not cfg.lr_decay:
         return cfg.learning_rate
     from stable_baselines3.common.utils import LinearSchedule
@@ -125,6 +157,42 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
     return Checkpoint()
 
 
+def _curriculum_callback(out: Path, cfg: PPOExpertConfig):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from chunkrl.nets import atomic_write_json
+
+    class Curriculum(BaseCallback):
+        """ALLSTEPS uniform curriculum: level c -> c+1 when the mean training return > threshold."""
+
+        def _on_step(self) -> bool:
+            return True
+
+        def _on_rollout_end(self) -> None:
+            buf = self.model.ep_info_buffer
+            level = int(self.training_env.get_attr("curriculum_level")[0])
+            if len(buf) >= 20 and np.mean([e["r"] for e in buf]) > cfg.curriculum_threshold and level < 5:
+                level += 1
+                self.training_env.set_attr("curriculum_level", level)
+                self.model.ep_info_buffer.clear()  # judge the new level on its own episodes
+            atomic_write_json(out / "curriculum.json", {"level": level, "timesteps": int(self.num_timesteps)})
+
+    return Curriculum()
+
+
+def make_vec(cfg: PPOExpertConfig, level: int = 0):
+    """The training vector env: batched MuJoCo for the humanoid, SB3's DummyVecEnv otherwise."""
+    if cfg.task == "humanoid":
+        from stable_baselines3.common.vec_env import VecMonitor
+
+        from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
+
+        return VecMonitor(HumanoidStonesVecEnv(cfg.n_envs, seed=cfg.seed, curriculum_level=level))
+    from stable_baselines3.common.env_util import make_vec_env
+
+    return make_vec_env(lambda: make_env(cfg.task), n_envs=cfg.n_envs, seed=cfg.seed)
+
+
 def export_networks(model, out: Path, cfg: PPOExpertConfig) -> None:
     """Actor (policy_net + action_net) and critic V_o (value_net) as safetensors."""
     from chunkrl.nets import save_module
@@ -163,7 +231,6 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
     On resume the saved config wins, except ``total_timesteps`` when given (to extend a run).
     """
     from stable_baselines3 import PPO
-    from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.logger import configure
 
     out = Path(out)
@@ -179,7 +246,10 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
         if total_timesteps is not None:
             cfg = replace(cfg, total_timesteps=total_timesteps)
         write_config(out, cfg, kind="ppo-expert")
-    venv = make_vec_env(lambda: make_env(cfg.task), n_envs=cfg.n_envs, seed=cfg.seed)
+    level = 0
+    if cfg.curriculum and (out / "curriculum.json").is_file():
+        level = int(json.loads((out / "curriculum.json").read_text())["level"])
+    venv = make_vec(cfg, level)
     ckpt = out / "model.zip"
     if resuming and ckpt.is_file():
         try:
@@ -188,7 +258,8 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
             raise ChunkRLError(f"cannot resume from {ckpt}: {exc.__class__.__name__}") from None
     else:
         policy_kwargs = dict(net_arch=dict(pi=list(cfg.hidden), vf=list(cfg.hidden)),
-                             activation_fn=torch.nn.ReLU, log_std_init=cfg.log_std_init)
+                             activation_fn=torch.nn.ReLU, log_std_init=cfg.log_std_init,
+                             optimizer_kwargs=dict(eps=cfg.adam_eps))
         model = PPO("MlpPolicy", venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
                     n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
                     learning_rate=_lr(cfg), clip_range=cfg.clip_range,
@@ -207,8 +278,10 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
     remaining = cfg.total_timesteps - model.num_timesteps
     t0 = time.time()
     if remaining > 0:
-        model.learn(remaining, callback=_make_callback(out, cfg, t0), reset_num_timesteps=False,
-                    progress_bar=progress)
+        callbacks = [_make_callback(out, cfg, t0)]
+        if cfg.curriculum:
+            callbacks.insert(0, _curriculum_callback(out, cfg))
+        model.learn(remaining, callback=callbacks, reset_num_timesteps=False, progress_bar=progress)
         _atomic_save(model, ckpt)
     wall = time.time() - t0
     export_networks(model, out, cfg)

@@ -1,0 +1,261 @@
+<!-- ALLSTEPS-style humanoid on floating stepping stones (facts: shared/reference/allsteps.md).
+     21 actuated hinges, torque = gear x action with gear = the torque limit (N m). Density 1010: the listed
+     geometry at density 1000 weighs 58.95 kg with MuJoCo's exact capsule volumes; 1010 gives 59.5 kg,
+     between the thesis's 59 kg and ALLSTEPS's "about 60".
+     Body geoms (contype 2, conaffinity 1) collide with stones (contype 1, conaffinity 2) but not
+     with each other, except the explicit left/right leg pairs below (PyBullet skipped all
+     ancestor pairs; skipping all self-contacts but leg-leg is our simplification). -->
+<mujoco model="allsteps_humanoid">
+  <compiler angle="degree" inertiafromgeom="true" autolimits="true"/>
+  <option timestep="0.004166666666666667" gravity="0 0 -9.81" integrator="implicitfast"/>
+  <size nconmax="200"/>
+  <visual><global offwidth="640" offheight="480"/></visual>
+  <default>
+    <joint damping="0.1" armature="0.01" limited="true"/>
+    <geom type="capsule" density="1010" friction="1.2 0.1 0.1" condim="3" contype="2" conaffinity="1" rgba="0.8 0.6 0.4 1"/>
+    <motor ctrlrange="-1 1" ctrllimited="true"/>
+    <default class="stone">
+      <geom contype="1" conaffinity="2" friction="1.0 0.1 0.1" density="0"/>
+    </default>
+  </default>
+  <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.6 0.75 0.9" rgb2="0.2 0.3 0.4" width="64" height="64"/>
+  </asset>
+  <worldbody>
+    <light name="sun" pos="0 0 6" dir="0 0 -1" directional="true"/>
+    <body name="chest" pos="0 0 1.32">
+      <camera name="track" mode="trackcom" pos="0 -3.2 0.3" xyaxes="1 0 0 0 0.2 1"/>
+      <freejoint name="root"/>
+      <geom name="torso" type="sphere" size="0.14"/>
+      <geom name="head" type="sphere" pos="0 0 0.20" size="0.10"/>
+
+      <body name="right_upper_arm" pos="0 -0.190 0.08">
+        <joint name="right_shoulder_x" axis="-1 0 0" range="-60 100"/>
+        <joint name="right_shoulder_z" axis="0 0 -1" range="-35 120"/>
+        <joint name="right_shoulder_y" axis="0 -1 0" range="-60 60"/>
+        <geom name="right_upper_arm" fromto="0 0 0 0 0 -0.25" size="0.035"/>
+        <body name="right_lower_arm" pos="0 0 -0.28">
+          <joint name="right_elbow" axis="0 -1 0" range="0 120"/>
+          <geom name="right_lower_arm" fromto="0 0 0 0 0 -0.25" size="0.035"/>
+          <geom name="right_hand" type="sphere" pos="0 0 -0.29" size="0.04"/>
+        </body>
+      </body>
+
+      <body name="left_upper_arm" pos="0 0.190 0.08">
+        <joint name="left_shoulder_x" axis="1 0 0" range="-60 100"/>
+        <joint name="left_shoulder_z" axis="0 0 1" range="-35 120"/>
+        <joint name="left_shoulder_y" axis="0 -1 0" range="-60 60"/>
+        <geom name="left_upper_arm" fromto="0 0 0 0 0 -0.25" size="0.035"/>
+        <body name="left_lower_arm" pos="0 0 -0.28">
+          <joint name="left_elbow" axis="0 -1 0" range="0 120"/>
+          <geom name="left_lower_arm" fromto="0 0 0 0 0 -0.25" size="0.035"/>
+          <geom name="left_hand" type="sphere" pos="0 0 -0.29" size="0.04"/>
+        </body>
+      </body>
+      <body name="waist" pos="0 0 -0.24">
+        <joint name="abdomen_z" axis="0 0 1" range="-35 35"/>
+        <joint name="abdomen_y" axis="0 1 0" range="-80 15"/>
+        <geom name="waist" type="sphere" size="0.09"/>
+        <body name="pelvis" pos="0 0 -0.18">
+          <joint name="abdomen_x" axis="1 0 0" range="-25 25"/>
+          <geom name="butt" type="sphere" size="0.11"/>
+
+        <body name="right_thigh" pos="0 -0.090 -0.05">
+          <joint name="right_hip_x" axis="1 0 0" range="-25 5"/>
+          <joint name="right_hip_z" axis="0 0 1" range="-40 35"/>
+          <joint name="right_hip_y" axis="0 1 0" range="-100 20"/>
+          <geom name="right_hip" type="sphere" size="0.08"/>
+          <geom name="right_thigh" fromto="0 0 -0.02 0 0 -0.32" size="0.065"/>
+          <body name="right_shin" pos="0 0 -0.34">
+            <joint name="right_knee" axis="0 -1 0" range="-150 0"/>
+            <geom name="right_shin" fromto="0 0 0 0 0 -0.34" size="0.055"/>
+            <body name="right_foot" pos="0 0 -0.39">
+              <joint name="right_ankle" axis="0 1 0" range="-20 40"/>
+              <geom name="right_foot_a" fromto="-0.04 0.025 -0.075 0.18 0.025 -0.075" size="0.045" friction="1.2"/>
+              <geom name="right_foot_b" fromto="-0.04 -0.025 -0.075 0.18 -0.025 -0.075" size="0.045" friction="1.2"/>
+            </body>
+          </body>
+        </body>
+
+        <body name="left_thigh" pos="0 0.090 -0.05">
+          <joint name="left_hip_x" axis="-1 0 0" range="-25 5"/>
+          <joint name="left_hip_z" axis="0 0 -1" range="-40 35"/>
+          <joint name="left_hip_y" axis="0 1 0" range="-100 20"/>
+          <geom name="left_hip" type="sphere" size="0.08"/>
+          <geom name="left_thigh" fromto="0 0 -0.02 0 0 -0.32" size="0.065"/>
+          <body name="left_shin" pos="0 0 -0.34">
+            <joint name="left_knee" axis="0 -1 0" range="-150 0"/>
+            <geom name="left_shin" fromto="0 0 0 0 0 -0.34" size="0.055"/>
+            <body name="left_foot" pos="0 0 -0.39">
+              <joint name="left_ankle" axis="0 1 0" range="-20 40"/>
+              <geom name="left_foot_a" fromto="-0.04 0.025 -0.075 0.18 0.025 -0.075" size="0.045" friction="1.2"/>
+              <geom name="left_foot_b" fromto="-0.04 -0.025 -0.075 0.18 -0.025 -0.075" size="0.045" friction="1.2"/>
+            </body>
+          </body>
+        </body>
+        </body>
+      </body>
+    </body>
+    <body name="stone0" mocap="true" pos="0.00 0 -0.125">
+      <geom name="stone0" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
+    </body>
+    <body name="stone1" mocap="true" pos="0.80 0 -0.125">
+      <geom name="stone1" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
+    </body>
+    <body name="stone2" mocap="true" pos="1.60 0 -0.125">
+      <geom name="stone2" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
+    </body>
+    <body name="stone3" mocap="true" pos="2.40 0 -0.125">
+      <geom name="stone3" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
+    </body>
+    <body name="stone4" mocap="true" pos="3.20 0 -0.125">
+      <geom name="stone4" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
+    </body>
+    <body name="stone5" mocap="true" pos="4.00 0 -0.125">
+      <geom name="stone5" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
+    </body>
+    <body name="stone6" mocap="true" pos="4.80 0 -0.125">
+      <geom name="stone6" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
+    </body>
+    <body name="stone7" mocap="true" pos="5.60 0 -0.125">
+      <geom name="stone7" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
+    </body>
+    <body name="stone8" mocap="true" pos="6.40 0 -0.125">
+      <geom name="stone8" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
+    </body>
+    <body name="stone9" mocap="true" pos="7.20 0 -0.125">
+      <geom name="stone9" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
+    </body>
+    <body name="stone10" mocap="true" pos="8.00 0 -0.125">
+      <geom name="stone10" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
+    </body>
+    <body name="stone11" mocap="true" pos="8.80 0 -0.125">
+      <geom name="stone11" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
+    </body>
+    <body name="stone12" mocap="true" pos="9.60 0 -0.125">
+      <geom name="stone12" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
+    </body>
+    <body name="stone13" mocap="true" pos="10.40 0 -0.125">
+      <geom name="stone13" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
+    </body>
+    <body name="stone14" mocap="true" pos="11.20 0 -0.125">
+      <geom name="stone14" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
+    </body>
+    <body name="stone15" mocap="true" pos="12.00 0 -0.125">
+      <geom name="stone15" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
+    </body>
+    <body name="stone16" mocap="true" pos="12.80 0 -0.125">
+      <geom name="stone16" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
+    </body>
+    <body name="stone17" mocap="true" pos="13.60 0 -0.125">
+      <geom name="stone17" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
+    </body>
+    <body name="stone18" mocap="true" pos="14.40 0 -0.125">
+      <geom name="stone18" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
+    </body>
+    <body name="stone19" mocap="true" pos="15.20 0 -0.125">
+      <geom name="stone19" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
+    </body>
+    <body name="stone20" mocap="true" pos="16.00 0 -0.125">
+      <geom name="stone20" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
+    </body>
+    <body name="stone21" mocap="true" pos="16.80 0 -0.125">
+      <geom name="stone21" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
+    </body>
+    <body name="stone22" mocap="true" pos="17.60 0 -0.125">
+      <geom name="stone22" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
+    </body>
+    <body name="stone23" mocap="true" pos="18.40 0 -0.125">
+      <geom name="stone23" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
+    </body>
+    <body name="stone24" mocap="true" pos="19.20 0 -0.125">
+      <geom name="stone24" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
+    </body>
+    <body name="stone25" mocap="true" pos="20.00 0 -0.125">
+      <geom name="stone25" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
+    </body>
+    <body name="stone26" mocap="true" pos="20.80 0 -0.125">
+      <geom name="stone26" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
+    </body>
+    <body name="stone27" mocap="true" pos="21.60 0 -0.125">
+      <geom name="stone27" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
+    </body>
+    <body name="stone28" mocap="true" pos="22.40 0 -0.125">
+      <geom name="stone28" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
+    </body>
+    <body name="stone29" mocap="true" pos="23.20 0 -0.125">
+      <geom name="stone29" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
+    </body>
+    <body name="stone30" mocap="true" pos="24.00 0 -0.125">
+      <geom name="stone30" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
+    </body>
+    <body name="stone31" mocap="true" pos="24.80 0 -0.125">
+      <geom name="stone31" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
+    </body>
+    <body name="stone32" mocap="true" pos="25.60 0 -0.125">
+      <geom name="stone32" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
+    </body>
+    <body name="stone33" mocap="true" pos="26.40 0 -0.125">
+      <geom name="stone33" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
+    </body>
+    <body name="stone34" mocap="true" pos="27.20 0 -0.125">
+      <geom name="stone34" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
+    </body>
+    <body name="stone35" mocap="true" pos="28.00 0 -0.125">
+      <geom name="stone35" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
+    </body>
+    <body name="stone36" mocap="true" pos="28.80 0 -0.125">
+      <geom name="stone36" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
+    </body>
+    <body name="stone37" mocap="true" pos="29.60 0 -0.125">
+      <geom name="stone37" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
+    </body>
+    <body name="stone38" mocap="true" pos="30.40 0 -0.125">
+      <geom name="stone38" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
+    </body>
+    <body name="stone39" mocap="true" pos="31.20 0 -0.125">
+      <geom name="stone39" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
+    </body>
+  </worldbody>
+  <contact>
+    <pair geom1="left_thigh" geom2="right_thigh"/>
+    <pair geom1="left_thigh" geom2="right_shin"/>
+    <pair geom1="left_thigh" geom2="right_foot_a"/>
+    <pair geom1="left_thigh" geom2="right_foot_b"/>
+    <pair geom1="left_shin" geom2="right_thigh"/>
+    <pair geom1="left_shin" geom2="right_shin"/>
+    <pair geom1="left_shin" geom2="right_foot_a"/>
+    <pair geom1="left_shin" geom2="right_foot_b"/>
+    <pair geom1="left_foot_a" geom2="right_thigh"/>
+    <pair geom1="left_foot_a" geom2="right_shin"/>
+    <pair geom1="left_foot_a" geom2="right_foot_a"/>
+    <pair geom1="left_foot_a" geom2="right_foot_b"/>
+    <pair geom1="left_foot_b" geom2="right_thigh"/>
+    <pair geom1="left_foot_b" geom2="right_shin"/>
+    <pair geom1="left_foot_b" geom2="right_foot_a"/>
+    <pair geom1="left_foot_b" geom2="right_foot_b"/>
+  </contact>
+  <actuator>
+    <motor name="abdomen_z" joint="abdomen_z" gear="60"/>
+    <motor name="abdomen_y" joint="abdomen_y" gear="80"/>
+    <motor name="abdomen_x" joint="abdomen_x" gear="60"/>
+    <motor name="right_hip_x" joint="right_hip_x" gear="80"/>
+    <motor name="right_hip_z" joint="right_hip_z" gear="60"/>
+    <motor name="right_hip_y" joint="right_hip_y" gear="100"/>
+    <motor name="right_knee" joint="right_knee" gear="90"/>
+    <motor name="right_ankle" joint="right_ankle" gear="60"/>
+    <motor name="left_hip_x" joint="left_hip_x" gear="80"/>
+    <motor name="left_hip_z" joint="left_hip_z" gear="60"/>
+    <motor name="left_hip_y" joint="left_hip_y" gear="100"/>
+    <motor name="left_knee" joint="left_knee" gear="90"/>
+    <motor name="left_ankle" joint="left_ankle" gear="60"/>
+    <motor name="right_shoulder_x" joint="right_shoulder_x" gear="60"/>
+    <motor name="right_shoulder_z" joint="right_shoulder_z" gear="60"/>
+    <motor name="right_shoulder_y" joint="right_shoulder_y" gear="50"/>
+    <motor name="right_elbow" joint="right_elbow" gear="60"/>
+    <motor name="left_shoulder_x" joint="left_shoulder_x" gear="60"/>
+    <motor name="left_shoulder_z" joint="left_shoulder_z" gear="60"/>
+    <motor name="left_shoulder_y" joint="left_shoulder_y" gear="50"/>
+    <motor name="left_elbow" joint="left_elbow" gear="60"/>
+  </actuator>
+</mujoco>
