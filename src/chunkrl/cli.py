@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless offscreen rendering; set before mujoco loads GL
 from pathlib import Path
 
 from chunkrl.errors import ChunkRLError
@@ -143,6 +146,28 @@ def cmd_quickstart(args) -> int:
     return 0
 
 
+def cmd_render(args) -> int:
+    from chunkrl.envs import make_env
+    from chunkrl.evaluation.render import filmstrip, record_frames, write_mp4
+    from chunkrl.runtime.build import build_executor
+
+    out = Path(args.out)
+    if out.suffix not in (".png", ".mp4"):
+        raise ChunkRLError(f"--out must end in .png (filmstrip) or .mp4, got {out.name}")
+    if out.exists():
+        raise ChunkRLError(f"{out} exists; choose another --out")
+    env = make_env(args.task, env_id=args.env_id, render_mode="rgb_array")
+    executor, desc = build_executor(args, env)
+    frames = record_frames(env, executor, args.steps, args.seed)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if out.suffix == ".png":
+        filmstrip(frames, args.columns or desc.get("H", 6), out)
+    else:
+        write_mp4(frames, int(env.metadata.get("render_fps", 30)), out)
+    print(f"{len(frames)} frames of {desc['policy']} [{desc['executor']}] -> {out}")
+    return 0
+
+
 def cmd_fit_value(args) -> int:
     from chunkrl.runtime.build import expert_path_for
     from chunkrl.value.chunked_value import ChunkedValueConfig
@@ -279,6 +304,26 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True)
     r.set_defaults(func=cmd_rho_sweep)
 
+    rn = sub.add_parser("render", help="render an episode offscreen: MP4 or filmstrip PNG (Fig. 6.5)",
+                        description="Render a policy's episode offscreen to an MP4 or a filmstrip PNG.")
+    rn.add_argument("--task")
+    rn.add_argument("--env-id")
+    rn.add_argument("--policy", help="expert dir, SB3 .zip or chunk-policy dir (default: the shipped expert)")
+    rn.add_argument("--executor", default=None, choices=["single", "fixed", "repeat", "receding", "adaptive", "variable"],
+                    help="default: fixed for a chunk policy, single for an expert")
+    rn.add_argument("--H", type=_positive_int)
+    rn.add_argument("--n-action-steps", type=_positive_int)
+    rn.add_argument("--expert")
+    rn.add_argument("--value")
+    rn.add_argument("--rho", type=float)
+    rn.add_argument("--H-max", type=_positive_int)
+    rn.add_argument("--scale", default="max0", choices=["max0", "abs"])
+    rn.add_argument("--steps", type=_positive_int, default=24, help="control steps to render (default 24, as Fig. 6.5)")
+    rn.add_argument("--columns", type=_positive_int, help="filmstrip frames per row (default: the chunk size)")
+    rn.add_argument("--seed", type=int, default=10_000)
+    rn.add_argument("--out", required=True, help="FILE.png or FILE.mp4")
+    rn.set_defaults(func=cmd_render)
+
     pl = sub.add_parser("plot", help="redraw a sweep's figures from its logged files",
                         description="Redraw the PNG figures of a sweep directory from its log files.")
     pl.add_argument("--sweep", required=True, help="sweep directory")
@@ -296,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(int(os.environ.get("CHUNKRL_THREADS", "1")))
     parser = build_parser()
     args = parser.parse_args(argv)
-    if getattr(args, "task", None) is None and getattr(args, "env_id", None) is None and args.command in ("evaluate", "distill", "sweep", "fit-value", "rho-sweep"):
+    if getattr(args, "task", None) is None and getattr(args, "env_id", None) is None and args.command in ("evaluate", "distill", "sweep", "fit-value", "rho-sweep", "render"):
         parser.error(f"{args.command} needs --task or --env-id")
     try:
         return int(args.func(args) or 0)

@@ -84,8 +84,8 @@ PRESETS: dict[str, PPOExpertConfig] = {
         lr_decay_per_update=0.99 ** (16 * 512 / 40_000), lr_min=3e-5,  # x0.99 per 40k steps, as ALLSTEPS adam_eps=1e-5, max_grad_norm=2.0, ent_coef=0.0, vf_coef=1.0,
         log_std_init=-1.5, curriculum=True, checkpoint_every=100_000, eval_episodes=20),
     "pointmass": PPOExpertConfig(
-        task="pointmass", hidden=(256, 256, 256), total_timesteps=1_500_000, n_envs=8, n_steps=512,
-        batch_size=256, gamma=0.99, gae_lambda=0.95, learning_rate=3e-4, lr_decay=True, log_std_init=-1.0),
+        task="pointmass", hidden=(256, 256, 256), total_timesteps=2_000_000, n_envs=8, n_steps=1024,
+        batch_size=512, gamma=0.995, gae_lambda=0.95, learning_rate=3e-4, lr_decay=True, log_std_init=-1.0),
 }
 
 

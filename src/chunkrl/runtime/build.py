@@ -35,6 +35,8 @@ def build_executor(args, env: gym.Env) -> tuple[Executor, dict]:
     from chunkrl.policies.chunk_policy import ChunkPolicy
 
     chunk_dir = None
+    if getattr(args, "executor", None) is None:  # render's default: how the policy is meant to run
+        args.executor = "fixed" if args.policy is not None and is_chunk_policy_dir(Path(args.policy)) else "single"
     if args.policy is not None:
         path = Path(args.policy)
         if not path.exists():

@@ -1,0 +1,164 @@
+"""Humanoid stepping stones: physics sanity, the body as listed, reward terms, curriculum, restore."""
+
+import math
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import chunkrl  # noqa: F401
+from chunkrl.envs.humanoid_stones import stones
+from chunkrl.envs.humanoid_stones.env import HumanoidStonesEnv
+from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
+from chunkrl.envs.state import get_state, set_state
+
+RANGES = {"abdomen_z": (-35, 35), "abdomen_y": (-80, 15), "abdomen_x": (-25, 25)}
+TORQUE = {"abdomen_z": 60, "abdomen_y": 80, "abdomen_x": 60}
+for s in ("left", "right"):
+    RANGES.update({f"{s}_hip_x": (-25, 5), f"{s}_hip_z": (-40, 35), f"{s}_hip_y": (-100, 20), f"{s}_knee": (-150, 0),
+                   f"{s}_ankle": (-20, 40), f"{s}_shoulder_x": (-60, 100), f"{s}_shoulder_z": (-35, 120),
+                   f"{s}_shoulder_y": (-60, 60), f"{s}_elbow": (0, 120)})
+    TORQUE.update({f"{s}_hip_x": 80, f"{s}_hip_z": 60, f"{s}_hip_y": 100, f"{s}_knee": 90, f"{s}_ankle": 60,
+                   f"{s}_shoulder_x": 60, f"{s}_shoulder_z": 60, f"{s}_shoulder_y": 50, f"{s}_elbow": 60})
+
+
+@pytest.fixture(scope="module")
+def env():
+    return HumanoidStonesEnv()
+
+
+def test_mass_and_height(env):
+    m = env.model
+    assert 59.0 <= m.body_mass.sum() <= 61.0
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    body = [g for g in range(m.ngeom) if not mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g).startswith("stone")]
+    top = max(d.geom_xpos[g][2] + m.geom_rbound[g] * (m.geom_type[g] == mujoco.mjtGeom.mjGEOM_SPHERE) for g in body)
+    bottom = min(d.geom_xpos[g][2] - m.geom_size[g][0] for g in body if "foot" in mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g))
+    assert 1.55 <= top - bottom <= 1.65
+
+
+def test_21_hinges_with_listed_ranges_and_torques(env):
+    m = env.model
+    hinges = [j for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
+    assert len(hinges) == 21 and m.nu == 21
+    for j in hinges:
+        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j)
+        lo, hi = np.rad2deg(m.jnt_range[j])
+        assert (round(lo), round(hi)) == RANGES[name], name
+    for a in range(m.nu):
+        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, a)
+        assert m.actuator_gear[a, 0] == TORQUE[name] and tuple(m.actuator_ctrlrange[a]) == (-1, 1)
+    assert m.opt.timestep == pytest.approx(1 / 240)
+
+
+def test_env_checker_and_observation(env):
+    check_env(HumanoidStonesEnv(), skip_render_check=True)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (60,) and np.all(np.abs(obs[:50]) <= 5)
+    assert obs[0] == pytest.approx(env.height_above_lowest_foot(), rel=1e-5)
+    assert obs[48:50].tolist() in ([0, 0], [1, 1], [0, 1], [1, 0])
+
+
+def test_reward_is_the_sum_of_its_terms(env):
+    env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        _, r, term, trunc, info = env.step(rng.uniform(-0.3, 0.3, 21))
+        assert r == pytest.approx(sum(info["reward_terms"].values()), abs=1e-9)
+        assert set(info["reward_terms"]) == {"progress", "energy", "step_bonus", "target_bonus", "speed", "tall", "posture", "joints"}
+        if term or trunc:
+            break
+
+
+def test_100k_random_action_steps_no_nan_no_explosion():
+    env = HumanoidStonesEnv(curriculum_level=5)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    episodes = 0
+    for _ in range(100_000):  # control steps (400k physics steps), ~80 s
+        obs, r, term, trunc, info = env.step(rng.uniform(-1, 1, 21))
+        assert math.isfinite(r) and not info.get("nonfinite")
+        if term or trunc:
+            assert np.all(np.isfinite(obs)) and np.abs(env.data.qvel).max() < 1e3
+            episodes += 1
+            env.reset(seed=episodes)
+    assert np.all(np.isfinite(env.data.qpos)) and np.abs(env.data.qvel).max() < 1e3
+    assert episodes > 100
+
+
+def run(seed, n=80):
+    env = gym.make("chunkrl/HumanoidStones-v0")
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(7)
+    out = [obs]
+    for _ in range(n):
+        obs, r, term, trunc, _ = env.step(rng.uniform(-0.3, 0.3, 21))
+        out.append(np.append(obs, r))
+        if term or trunc:
+            break
+    return out
+
+
+def test_one_seed_one_trajectory():
+    a, b, c = run(4), run(4), run(5)
+    assert len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b))
+    assert not np.array_equal(a[0], c[0])
+
+
+def test_state_restore(env):
+    env.reset(seed=2)
+    for _ in range(5):
+        env.step(np.zeros(21))
+    snap = get_state(gym.wrappers.PassiveEnvChecker(env))
+    a = [env.step(np.full(21, 0.1))[0] for _ in range(10)]
+    set_state(gym.wrappers.PassiveEnvChecker(env), snap)
+    b = [env.step(np.full(21, 0.1))[0] for _ in range(10)]
+    np.testing.assert_array_equal(np.array(a), np.array(b))
+
+
+def test_curriculum_levels_really_change_the_stones():
+    rng = np.random.default_rng(0)
+    flat = stones.make_layout(0, rng)
+    hard = stones.make_layout(5, rng)
+    assert np.allclose(flat.top[:, 2], 0.0, atol=1e-12) and np.all(flat.tilt == 0.0) and np.all(flat.yaw == 0.0)
+    steps0 = np.diff(flat.top, axis=0)
+    assert np.allclose(np.hypot(steps0[:, 0], steps0[:, 1])[1:], 0.725, atol=0.11)  # r fixed (x clamp aside)
+    dz = np.diff(hard.top[:, 2])[stones.N_FLAT:]
+    assert dz.std() > 0.15 and np.abs(dz).max() > 0.3  # variable height: up to r sin 40 deg
+    assert np.abs(hard.tilt).max() > np.deg2rad(10)
+    mid = [np.diff(stones.make_layout(2, np.random.default_rng(k)).top[:, 2]).std() for k in range(5)]
+    assert 0.0 < np.mean(mid) < dz.std()  # the levels grow monotonically in spread
+    # the first stones are flat whatever the level
+    assert np.allclose(hard.top[: stones.N_FLAT, 2], 0.0, atol=1e-12)
+    # and the env places the stones of its layout in the simulator
+    env = HumanoidStonesEnv(curriculum_level=5)
+    env.reset(seed=9)
+    pos, quat = stones.stone_pose(env.layout.top[7], env.layout.tilt[7], env.layout.yaw[7])
+    np.testing.assert_allclose(env.data.mocap_pos[env._stone_mocap[7]], pos)
+
+
+def test_vec_env_matches_single_env_step_for_step():
+    venv = HumanoidStonesVecEnv(3, seed=11, curriculum_level=3, threads=2)
+    obs = venv.reset()
+    single = HumanoidStonesEnv(curriculum_level=3)
+    o1, _ = single.reset(seed=11 + 1_000_003)  # env 1's first seed
+    np.testing.assert_array_equal(obs[1], o1)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        a = rng.uniform(-0.2, 0.2, (3, 21))
+        obs, rew, done, info = venv.step(a)
+        o1, r1, t1, tr1, _ = single.step(a[1])
+        if done[1]:
+            break
+        np.testing.assert_allclose(obs[1], o1, atol=1e-6)
+        assert rew[1] == pytest.approx(r1, abs=1e-5)
+
+
+def test_offscreen_render():
+    env = gym.make("chunkrl/HumanoidStones-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    img = env.render()
+    assert img.shape == (360, 480, 3) and img.dtype == np.uint8 and img.std() > 5
