@@ -77,7 +77,7 @@ class PointMassEnv(gym.Env):
         low = -high
         low[0], high[0] = 0.0, 1.0  # x / 1000
         low[1], high[1] = -1.0, CEILING  # z (can end a crash step slightly below ground)
-        low[2], high[2] = 1.0, 1.0  # v_x / 20
+        low[2], high[2] = 0.0, 2.0  # v_x / 20 (always 1; a degenerate box makes gymnasium warn)
         low[4:], high[4:] = -CEILING - 1.0, KNOT_HEIGHT_MAX + 1.0  # terrain - z, z in [-1, 1]
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(0.0, MAX_THRUST, shape=(1,), dtype=np.float32)

@@ -22,6 +22,8 @@ class EpisodeLog:
     queries: int
     chunk_actions: int
     terminated: bool
+    stones_reached: int | None = None
+    """Humanoid stepping stones: stones reached by the episode's end."""
 
 
 @dataclass(frozen=True)
@@ -52,6 +54,10 @@ class EvalResult:
             "control_hz": queries / (steps / self.control_hz_env) if steps else 0.0,
             "env_control_hz": self.control_hz_env,
         }
+        stones = [e.stones_reached for e in self.episodes if e.stones_reached is not None]
+        if stones:
+            out["mean_stones_reached"] = float(np.mean(stones))
+            out["fall_rate"] = out["terminations"] / len(self.episodes)
         if reference is not None:
             ref, exp = reference["reference"]["mean"], reference["expert"]["mean"]
             out["normalized_mean"] = normalise(s.mean, ref, exp)
@@ -84,7 +90,8 @@ def run_episodes(env: gym.Env, executor: Executor, episodes: int, seed: int,
             n += 1
             if term or trunc:
                 break
-        logs.append(EpisodeLog(ret, n, executor.stats.queries - q0, executor.stats.chunk_actions - c0, bool(term)))
+        logs.append(EpisodeLog(ret, n, executor.stats.queries - q0, executor.stats.chunk_actions - c0, bool(term),
+                               info.get("stones_reached")))
     return EvalResult(logs, env_control_hz(env))
 
 

@@ -79,10 +79,13 @@ class HumanoidStonesEnv(gym.Env):
         self._feet = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"{s}_foot") for s in ("right", "left")]
         self._foot_geoms = [{mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{s}_foot_{k}") for k in "ab"}
                             for s in ("right", "left")]
-        self._foot_geom_arr = [np.array(sorted(g)) for g in self._foot_geoms]
+        self._foot_of = np.full(m.ngeom, -1, np.int64)
+        for f, geoms in enumerate(self._foot_geoms):
+            self._foot_of[list(geoms)] = f
         self._stone_geom0 = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "stone0")
         stone_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"stone{i}") for i in range(N_STONES)]
-        assert stone_ids == list(range(self._stone_geom0, self._stone_geom0 + N_STONES)), "stone geoms must be contiguous"
+        self._stone_of = np.full(m.ngeom, -1, np.int64)
+        self._stone_of[stone_ids] = np.arange(N_STONES)
         self._stone_mocap = [m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"stone{i}")]
                              for i in range(N_STONES)]
         self.action_space = spaces.Box(-1.0, 1.0, shape=(m.nu,), dtype=np.float32)
@@ -123,24 +126,19 @@ class HumanoidStonesEnv(gym.Env):
     def foot_contacts(self) -> tuple[list[bool], set[int]]:
         """Per foot (right, left): touching any stone; and the set of stones touched.
 
-        Vectorised over MuJoCo's contact arrays: a Python loop over contacts took 28% of
-        a control step (profiled: 0.73 s of 2.6 s for 2000 steps).
+        Vectorised with geom -> foot / geom -> stone lookup tables (a Python loop over
+        contacts took 28% of a step; np.isin still took 30% of a batched step).
         """
         n = self.data.ncon
         if n == 0:
             return [False, False], set()
         g1, g2 = self.data.contact.geom1[:n], self.data.contact.geom2[:n]
-        k1, k2 = g1 - self._stone_geom0, g2 - self._stone_geom0
-        s1, s2 = (k1 >= 0) & (k1 < N_STONES), (k2 >= 0) & (k2 < N_STONES)
-        touch, stones = [False, False], set()
-        for f in range(2):
-            f1, f2 = np.isin(g1, self._foot_geom_arr[f]), np.isin(g2, self._foot_geom_arr[f])
-            hit1, hit2 = f1 & s2, f2 & s1
-            if hit1.any() or hit2.any():
-                touch[f] = True
-                stones.update(k2[hit1].tolist())
-                stones.update(k1[hit2].tolist())
-        return touch, stones
+        f1, f2 = self._foot_of[g1], self._foot_of[g2]
+        k1, k2 = self._stone_of[g1], self._stone_of[g2]
+        hit1, hit2 = (f1 >= 0) & (k2 >= 0), (f2 >= 0) & (k1 >= 0)
+        feet = np.concatenate([f1[hit1], f2[hit2]])
+        touch = [bool((feet == 0).any()), bool((feet == 1).any())]
+        return touch, set(np.concatenate([k2[hit1], k1[hit2]]).tolist())
 
     def scaled_angles(self) -> np.ndarray:
         return 2.0 * (self.joint_angles - self._lo) / (self._hi - self._lo) - 1.0
@@ -156,10 +154,11 @@ class HumanoidStonesEnv(gym.Env):
         return np.array([np.sin(angle) * dist, np.cos(angle) * dist, d[2],
                          self.layout.tilt[i, 0], self.layout.tilt[i, 1]])
 
-    def _obs(self) -> np.ndarray:
+    def _obs(self, touch: list[bool] | None = None) -> np.ndarray:
         roll, pitch, yaw = self.root_rpy()
         vel = yaw_rotation(yaw) @ self.data.qvel[0:3]  # free joint linear velocity (world frame)
-        touch, _ = self.foot_contacts()
+        if touch is None:
+            touch, _ = self.foot_contacts()
         robot = np.concatenate([[self.height_above_lowest_foot()], vel, [roll, pitch], self.scaled_angles(),
                                 0.1 * self.joint_velocities, np.array(touch, float)])
         robot = np.clip(robot, -5.0, 5.0)
@@ -252,7 +251,7 @@ class HumanoidStonesEnv(gym.Env):
         truncated = (not fell) and self._steps >= MAX_STEPS
         info = {"reward_terms": terms, "stones_reached": self.target - 1, "fell": fell,
                 "curriculum_level": self.curriculum_level}
-        return self._obs(), reward, bool(fell), bool(truncated), info
+        return self._obs(touch), reward, bool(fell), bool(truncated), info
 
     # ---- exact save / restore ------------------------------------------------------------
     def get_state(self) -> dict[str, Any]:
