@@ -95,7 +95,17 @@ def _regret_trace(env, expert, policy, vc, rho, scale, seed) -> dict:
         elev.append(info.get("elevation"))
 
     run_episodes(env, ex, 1, seed, on_step=on_step)
-    return {"rho": rho, "decisions": ex.stats.decisions, "elevation": elev}
+    out = {"rho": rho, "decisions": ex.stats.decisions, "elevation": elev}
+    if elev and elev[0] is not None:
+        # Regret against the elevation of the state it was computed in (PointMass: the
+        # disturbance grows as 1/h, so regret should rise near the ground).
+        pairs = [(elev[d["t"] - 1], d["regret"]) for d in ex.stats.decisions if d["t"] >= 1]
+        h, r = np.array(pairs).T
+        rank = lambda x: np.argsort(np.argsort(x))
+        out["spearman_regret_vs_elevation"] = float(np.corrcoef(rank(h), rank(r))[0, 1])
+        lo = h < np.median(h)
+        out["mean_regret_low_half"], out["mean_regret_high_half"] = float(r[lo].mean()), float(r[~lo].mean())
+    return out
 
 
 def write_rho_table(out: Path) -> Path:
