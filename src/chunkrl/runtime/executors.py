@@ -139,13 +139,14 @@ def regret_threshold(v_o: float, rho: float, scale: str = "max0") -> float:
     raise ValueError(f"scale must be 'max0' or 'abs', got {scale!r}")
 
 
-class AdaptiveExecutor(_PlanQueue):
-    """Algorithm 2: one expert step when V_o(s) - V_c(s) > rho * max(V_o(s), 0), else pi^H's chunk."""
+class _RegretGated(_PlanQueue):
+    """Shared by the adaptive executors: expert, V_o, pi^H, V_c and the threshold rho."""
 
     def __init__(self, expert_act: ActFn, v_o, chunk_fn: ChunkFn, v_c, rho: float, scale: str = "max0"):
         super().__init__()
         if not 0.0 < rho < 1.0:
             raise ValueError(f"rho must be in (0, 1), got {rho}")
+        regret_threshold(0.0, rho, scale)  # validates scale
         self.expert_act, self.v_o, self.chunk_fn, self.v_c = expert_act, v_o, chunk_fn, v_c
         self.rho, self.scale = rho, scale
         self._t = 0
@@ -154,42 +155,39 @@ class AdaptiveExecutor(_PlanQueue):
         super().reset()
         self._t = 0
 
+    def _values(self, obs: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+        o = np.asarray(obs, np.float32)[None]
+        return o, float(self.v_o(o)[0]), np.asarray(self.v_c(o)).reshape(-1)
+
+
+class AdaptiveExecutor(_RegretGated):
+    """Algorithm 2: one expert step when V_o(s) - V_c(s) > rho * max(V_o(s), 0), else pi^H's chunk."""
+
     def act(self, obs: np.ndarray) -> np.ndarray:
         if self.empty:
-            o = np.asarray(obs, np.float32)[None]
-            v_o = float(self.v_o(o)[0])
-            v_c = float(np.asarray(self.v_c(o)).reshape(-1)[-1])  # V_c of the full chunk
+            o, v_o, v_c_all = self._values(obs)
+            v_c = float(v_c_all[-1])  # V_c of the full chunk
             r = v_o - v_c  # Eq. 5.2
-            commit = r <= regret_threshold(v_o, self.rho, self.scale)
+            commit = r <= regret_threshold(v_o, self.rho, self.scale)  # Algorithm 2, line 4
             plan = self.chunk_fn(o)[0] if commit else self.expert_act(o)
-            self.stats.decisions.append({"t": self._t, "regret": r, "v_o": v_o, "v_c": v_c, "h": len(plan) if commit else 1})
+            self.stats.decisions.append({"t": self._t, "regret": r, "v_o": v_o, "v_c": v_c, "h": len(plan)})
             self.commit(plan)
         self._t += 1
         return self.pop()
 
 
-class VariableLengthExecutor(_PlanQueue):
+class VariableLengthExecutor(_RegretGated):
     """Beyond the thesis (ch. 7): commit to the longest prefix h <= H_max of pi^H's chunk whose
-    regret V_o - V_c^h is under the threshold; an expert step when no prefix qualifies."""
+    regret V_o - V_c^h is under the threshold; an expert step when no prefix h >= 2 qualifies."""
 
     def __init__(self, expert_act: ActFn, v_o, chunk_fn: ChunkFn, v_c_prefixes, rho: float,
                  H_max: int | None = None, scale: str = "max0"):
-        super().__init__()
-        if not 0.0 < rho < 1.0:
-            raise ValueError(f"rho must be in (0, 1), got {rho}")
-        self.expert_act, self.v_o, self.chunk_fn, self.v_c = expert_act, v_o, chunk_fn, v_c_prefixes
-        self.rho, self.H_max, self.scale = rho, H_max, scale
-        self._t = 0
-
-    def reset(self) -> None:
-        super().reset()
-        self._t = 0
+        super().__init__(expert_act, v_o, chunk_fn, v_c_prefixes, rho, scale)
+        self.H_max = H_max
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         if self.empty:
-            o = np.asarray(obs, np.float32)[None]
-            v_o = float(self.v_o(o)[0])
-            v_c = np.asarray(self.v_c(o)).reshape(-1)  # V_c^h, h = 1..H
+            o, v_o, v_c = self._values(obs)  # V_c^h, h = 1..H
             if self.H_max is not None:
                 v_c = v_c[: self.H_max]
             regrets = v_o - v_c
