@@ -72,13 +72,13 @@ def build_executor(args, env: gym.Env) -> tuple[Executor, dict]:
         return SingleStepExecutor(lambda o: policy.predict_chunk(o)[:, 0]), {**desc, "executor": "single"}
     if args.executor in ("adaptive", "variable"):
         from chunkrl.value.chunked_value import ChunkedValue
-        from chunkrl.value.run import make_adaptive
+        from chunkrl.value.run import make_adaptive, with_fitted_v_o
 
         if args.value is None or args.rho is None:
             raise ChunkRLError(f"--executor {args.executor} needs --value DIR and --rho")
         if not 0.0 < args.rho < 1.0:
             raise ChunkRLError(f"rho must be in (0, 1), got {args.rho}")
-        expert = load_expert(expert_path_for(args, chunk_dir), env)
+        expert = with_fitted_v_o(load_expert(expert_path_for(args, chunk_dir), env), Path(args.value))
         ex = make_adaptive(args.executor, expert, policy, ChunkedValue.load(Path(args.value)), args.rho,
                            args.H_max, args.scale)
         return ex, {**desc, "executor": args.executor, "rho": args.rho, "H_max": args.H_max, "scale": args.scale}

@@ -25,7 +25,14 @@ def run_fit_value(policy_dir: Path, out: Path, task, env_id, expert_path: Path, 
     policy = ChunkPolicy.load(policy_dir)
     expert = load_expert(expert_path, env)
     if not expert.has_value:
-        raise ChunkRLError(f"expert {expert_path} has no V_o; fit one first")
+        # No V_o (a callable, TD3 without... or a bare actor): fit it from the expert's own
+        # roll-outs (Monte Carlo returns) and keep it beside V_c.
+        from chunkrl.experts.value_fit import ValueFitConfig, fit_value, module_value_fn, save_value
+
+        vcfg = ValueFitConfig(gamma=expert.gamma)
+        net = fit_value(expert, make_env(task, env_id=env_id), vcfg, np.random.default_rng(cfg.seed))
+        save_value(net, out, expert.obs_dim, vcfg)
+        expert = expert.with_value(module_value_fn(net), vcfg.gamma)
     X, Y = collect_targets(env, policy.predict_chunk, expert.gamma, expert.value, cfg.episodes, seed=3_000_000 + cfg.seed)
     vc, metrics = fit_chunked_value(X, Y, expert.gamma, cfg)
     vc.save(out)
@@ -33,6 +40,16 @@ def run_fit_value(policy_dir: Path, out: Path, task, env_id, expert_path: Path, 
                  expert=str(Path(expert_path).resolve()), gamma=expert.gamma, H=policy.H)
     atomic_write_json(out / "fit.json", metrics)
     return metrics
+
+
+def with_fitted_v_o(expert, value_dir: Path):
+    """Attach the V_o that fit-value fitted beside V_c when the expert brought none."""
+    if expert.has_value or not (Path(value_dir) / "value.safetensors").is_file():
+        return expert
+    from chunkrl.experts.value_fit import load_value
+
+    fn, gamma = load_value(Path(value_dir))
+    return expert.with_value(fn, gamma)
 
 
 def make_adaptive(kind: str, expert, policy: ChunkPolicy, vc: ChunkedValue, rho: float, H_max: int | None, scale: str):
@@ -54,7 +71,7 @@ def run_rho_sweep(args) -> list[Path]:
     env = make_env(args.task, env_id=args.env_id)
     policy = ChunkPolicy.load(Path(args.policy))
     vc = ChunkedValue.load(Path(args.value))
-    expert = load_expert(expert_path_for(args, Path(args.policy)), env)
+    expert = with_fitted_v_o(load_expert(expert_path_for(args, Path(args.policy)), env), Path(args.value))
     reference = _reference_or_none(args.task)
     seed = args.seed
     rows = []
