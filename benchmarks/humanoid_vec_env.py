@@ -27,26 +27,27 @@ def main():
     rng = np.random.default_rng(0)
     venv = HumanoidStonesVecEnv(args.envs, threads=args.threads, curriculum_level=5)
     venv.reset()
-    model = venv.envs[0].model
+    model = venv.model
     datas = [mujoco.MjData(model) for _ in range(args.envs)]
-    for d, e in zip(datas, venv.envs):  # start the raw copies from the same standing states
-        d.qpos[:], d.qvel[:], d.mocap_pos[:], d.mocap_quat[:] = e.data.qpos, e.data.qvel, e.data.mocap_pos, e.data.mocap_quat
     groups = [datas[i::args.threads] for i in range(args.threads)]
     pool = ThreadPoolExecutor(args.threads)
     # Small random torques keep the bodies in contact with the stones for a while, like a policy.
     acts = rng.uniform(-0.2, 0.2, (args.steps, args.envs, model.nu))
 
+    index = {id(d): i for i, d in enumerate(datas)}
+
     def raw_group(group, t):
         for d in group:
-            d.ctrl[:] = acts[t, datas.index(d)]
+            d.ctrl[:] = acts[t, index[id(d)]]
             for _ in range(SUBSTEPS):
                 mujoco.mj_step(model, d)
 
     raw_rates, vec_rates = [], []
     for _ in range(args.repeats):
-        for d, e in zip(datas, venv.envs):
+        venv.reset()
+        for d, e in zip(datas, venv.datas):  # the raw copies start from the same standing states
             mujoco.mj_resetData(model, d)
-            d.qpos[:], d.mocap_pos[:], d.mocap_quat[:] = e.data.qpos, e.data.mocap_pos, e.data.mocap_quat
+            d.qpos[:], d.qvel[:], d.mocap_pos[:], d.mocap_quat[:] = e.qpos, e.qvel, e.mocap_pos, e.mocap_quat
         t0 = time.perf_counter()
         for t in range(args.steps):
             list(pool.map(lambda g: raw_group(g, t), groups))

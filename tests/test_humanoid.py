@@ -136,8 +136,9 @@ def test_curriculum_levels_really_change_the_stones():
     # and the env places the stones of its layout in the simulator
     env = HumanoidStonesEnv(curriculum_level=5)
     env.reset(seed=9)
-    pos, quat = stones.stone_pose(env.layout.top[7], env.layout.tilt[7], env.layout.yaw[7])
-    np.testing.assert_allclose(env.data.mocap_pos[env._stone_mocap[7]], pos)
+    t = env.task
+    pos, quat = stones.stone_pose(t.top[0, 7], t.tilt[0, 7], t.stone_yaw[0, 7])
+    np.testing.assert_allclose(env.data.mocap_pos[env.stone_mocap[7]], pos)
 
 
 def test_vec_env_matches_single_env_step_for_step():
@@ -157,8 +158,43 @@ def test_vec_env_matches_single_env_step_for_step():
         assert rew[1] == pytest.approx(r1, abs=1e-5)
 
 
+def test_stepping_onto_the_target_pays_the_bonus_once_and_advances():
+    env = HumanoidStonesEnv(curriculum_level=0)
+    env.reset(seed=0)
+    top = env.stone_tops[1]
+    env.data.qpos[0:2], env.data.qpos[2] = top[:2], 1.33 + top[2]  # drop the body onto stone 1
+    mujoco.mj_forward(env.model, env.data)
+    bonuses, reached = [], 0
+    for _ in range(40):
+        _, r, term, trunc, info = env.step(np.zeros(21))
+        bonuses.append(info["reward_terms"]["step_bonus"])
+        reached = info["stones_reached"]
+        if term:
+            break
+    paid = [b for b in bonuses if b > 0]
+    assert len(paid) == 1 and 0 < paid[0] <= 50.0  # 50 exp(-d / 0.25), once
+    assert reached == 1 and env.target == 2
+
+
 def test_offscreen_render():
     env = gym.make("chunkrl/HumanoidStones-v0", render_mode="rgb_array")
     env.reset(seed=0)
     img = env.render()
     assert img.shape == (360, 480, 3) and img.dtype == np.uint8 and img.std() > 5
+
+
+def test_vectorised_stone_pose_matches_mujocos_quaternion_maths():
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        top, tilt, yaw = rng.normal(size=3), rng.uniform(-0.35, 0.35, 2), rng.uniform(-0.35, 0.35)
+        qz, qy, qx, tmp, q = (np.zeros(4) for _ in range(5))
+        mujoco.mju_axisAngle2Quat(qz, np.array([0, 0, 1.0]), yaw)
+        mujoco.mju_axisAngle2Quat(qy, np.array([0, 1.0, 0]), tilt[1])
+        mujoco.mju_axisAngle2Quat(qx, np.array([1.0, 0, 0]), tilt[0])
+        mujoco.mju_mulQuat(tmp, qz, qy)
+        mujoco.mju_mulQuat(q, tmp, qx)
+        normal = np.zeros(3)
+        mujoco.mju_rotVecQuat(normal, np.array([0, 0, 1.0]), q)
+        pos, quat = stones.stone_pose(top, tilt, yaw)
+        np.testing.assert_allclose(quat, q, atol=1e-12)
+        np.testing.assert_allclose(pos, top - stones.STONE_HALF[2] * normal, atol=1e-12)

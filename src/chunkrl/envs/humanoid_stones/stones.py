@@ -41,50 +41,62 @@ class StoneLayout:
     """(N,) yaw of each stone (rad)."""
 
 
-def _grid(lo: float, hi: float, level: int, rng: np.random.Generator) -> float:
-    """A value from the central 2*level+1 of GRID evenly spaced bins over [lo, hi]."""
+def _grid(lo: float, hi: float, level: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Per entry, a value from the central 2*level+1 of GRID evenly spaced bins over [lo, hi]."""
     c = GRID // 2
-    k = int(rng.integers(c - level, c + level + 1))
+    k = rng.integers(c - level, c + level + 1)
     return lo + (hi - lo) * k / (GRID - 1)
 
 
 def make_layout(level: int, rng: np.random.Generator, n: int = N_STONES) -> StoneLayout:
+    """Draw a whole sequence at once (vectorised: a reset costs ~0.1 ms, not ~1.3 ms)."""
     if not 0 <= level <= MAX_LEVEL:
         raise ValueError(f"curriculum level must be in 0..{MAX_LEVEL}, got {level}")
+    idx = np.arange(1, n)
+    lv = np.where(idx < N_FLAT, 0, level)  # the first stones are flat
+    p = np.deg2rad(_grid(*YAW_RANGE, lv, rng))
+    pitch = np.deg2rad(_grid(*PITCH_RANGE, lv, rng))
+    r = _grid(*R_RANGE, lv, rng)
+    tilt_x = np.deg2rad(_grid(*TILT_RANGE, lv, rng))
+    tilt_y = np.deg2rad(_grid(*TILT_RANGE, lv, rng))
+    t = np.pi / 2 - pitch
+    side = np.where(idx % 2 == 1, -1.0, 1.0)  # alternating zig-zag, starting to the right
+    direction = p + side * np.deg2rad(ZIGZAG)
+    step = r[:, None] * np.stack([np.sin(t) * np.cos(direction), np.sin(t) * np.sin(direction), np.cos(t)], axis=1)
+    step[:, 0] = np.clip(step[:, 0], *FORWARD_CLAMP)
     top = np.zeros((n, 3))
+    top[1:] = np.cumsum(step, axis=0)
     tilt = np.zeros((n, 2))
+    tilt[1:] = np.stack([tilt_x, tilt_y], axis=1)
     yaw = np.zeros(n)
-    side = 1.0
-    for i in range(1, n):
-        flat = i < N_FLAT
-        lv = 0 if flat else level
-        p = np.deg2rad(_grid(*YAW_RANGE, lv, rng))
-        pitch = np.deg2rad(_grid(*PITCH_RANGE, lv, rng))
-        r = _grid(*R_RANGE, lv, rng)
-        tx, ty = (np.deg2rad(_grid(*TILT_RANGE, lv, rng)) for _ in range(2))
-        t = np.pi / 2 - pitch
-        side = -side
-        direction = p + side * np.deg2rad(ZIGZAG)
-        step = r * np.array([np.sin(t) * np.cos(direction), np.sin(t) * np.sin(direction), np.cos(t)])
-        step[0] = np.clip(step[0], *FORWARD_CLAMP)
-        top[i] = top[i - 1] + step
-        tilt[i] = (tx, ty) if not flat else (0.0, 0.0)
-        yaw[i] = p
+    yaw[1:] = p
     return StoneLayout(top, tilt, yaw)
 
 
-def stone_pose(top: np.ndarray, tilt: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
-    """Box centre and quaternion (w, x, y, z) for a stone whose top face centre is ``top``."""
-    import mujoco
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
+    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
+    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=-1)
 
-    quat = np.zeros(4)
-    qz, qy, qx = np.zeros(4), np.zeros(4), np.zeros(4)
-    mujoco.mju_axisAngle2Quat(qz, np.array([0.0, 0.0, 1.0]), yaw)
-    mujoco.mju_axisAngle2Quat(qy, np.array([0.0, 1.0, 0.0]), tilt[1])
-    mujoco.mju_axisAngle2Quat(qx, np.array([1.0, 0.0, 0.0]), tilt[0])
-    tmp = np.zeros(4)
-    mujoco.mju_mulQuat(tmp, qz, qy)
-    mujoco.mju_mulQuat(quat, tmp, qx)
-    normal = np.zeros(3)
-    mujoco.mju_rotVecQuat(normal, np.array([0.0, 0.0, 1.0]), quat)
-    return top - STONE_HALF[2] * normal, quat
+
+def _axis_quat(axis: int, angle: np.ndarray) -> np.ndarray:
+    q = np.zeros(np.shape(angle) + (4,))
+    q[..., 0] = np.cos(angle / 2)
+    q[..., 1 + axis] = np.sin(angle / 2)
+    return q
+
+
+def stone_poses(layout: StoneLayout) -> tuple[np.ndarray, np.ndarray]:
+    """Box centres (N, 3) and quaternions (N, 4) (w, x, y, z): yaw, then y tilt, then x tilt."""
+    quat = _quat_mul(_quat_mul(_axis_quat(2, layout.yaw), _axis_quat(1, layout.tilt[:, 1])),
+                     _axis_quat(0, layout.tilt[:, 0]))
+    w, x, y, z = quat.T
+    normal = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)  # R e_z
+    return layout.top - STONE_HALF[2] * normal, quat
+
+
+def stone_pose(top: np.ndarray, tilt: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+    """One stone's box centre and quaternion (see :func:`stone_poses`)."""
+    pos, quat = stone_poses(StoneLayout(np.asarray(top)[None], np.asarray(tilt)[None], np.array([yaw])))
+    return pos[0], quat[0]

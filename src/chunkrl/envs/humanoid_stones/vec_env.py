@@ -1,81 +1,85 @@
-"""Batched humanoid stepping stones: N envs sharing one MjModel, physics on a thread pool.
+"""Batched humanoid stepping stones: N MjData sharing one MjModel, physics on a thread pool.
 
 MuJoCo releases the GIL inside ``mj_step``, so worker threads step disjoint groups of
-envs in parallel; observations and rewards are then computed in the calling thread. The
-class is an SB3 ``VecEnv`` (auto-reset, ``terminal_observation`` in ``info``), so PPO
-and the learners use it unchanged. ``benchmarks/humanoid_vec_env.py`` measures it
-against bare ``mj_step`` on the same threads.
+envs in parallel; observations and rewards are then computed for all envs at once by
+the vectorised task (``task.py``), the same code the single env runs with N = 1. The
+class is an SB3 ``VecEnv`` (auto-reset, ``terminal_observation`` in ``info``), so PPO and
+the learners use it unchanged. ``benchmarks/humanoid_vec_env.py`` measures it against
+bare ``mj_step`` on the same threads.
 """
 
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any, Sequence
 
+import gymnasium as gym
 import mujoco
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from chunkrl.envs.humanoid_stones.env import SUBSTEPS, XML, HumanoidStonesEnv
+from chunkrl.envs.humanoid_stones.env import XML, HumanoidStonesEnv, step_outputs
+from chunkrl.envs.humanoid_stones.task import SUBSTEPS, TERMS, StonesTask
 
 
-def _physics(envs: Sequence[HumanoidStonesEnv]) -> None:
-    for env in envs:
+def _physics(model: mujoco.MjModel, datas) -> None:
+    for d in datas:
         for _ in range(SUBSTEPS):
-            mujoco.mj_step(env.model, env.data)
+            mujoco.mj_step(model, d)
 
 
 class HumanoidStonesVecEnv(VecEnv):
     def __init__(self, num_envs: int, seed: int = 0, curriculum_level: int = 0, threads: int = 2):
         if num_envs < 1 or threads < 1:
             raise ValueError("num_envs and threads must be >= 1")
-        model = mujoco.MjModel.from_xml_path(str(XML))
-        self.envs = [HumanoidStonesEnv(curriculum_level, model=model) for _ in range(num_envs)]
-        super().__init__(num_envs, self.envs[0].observation_space, self.envs[0].action_space)
-        self._groups = [self.envs[i::threads] for i in range(threads)]
+        self.model = mujoco.MjModel.from_xml_path(str(XML))
+        self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
+        self.task = StonesTask(self.model, num_envs, curriculum_level)
+        spaces = HumanoidStonesEnv(model=self.model)
+        self.render_mode = None
+        super().__init__(num_envs, spaces.observation_space, spaces.action_space)
+        self._groups = [self.datas[i::threads] for i in range(threads)]
         self._pool = ThreadPoolExecutor(threads) if threads > 1 else None
-        self._seed = seed
-        self._actions = np.zeros((num_envs, model.nu))
-        self._episode = [(0.0, 0) for _ in range(num_envs)]
+        self._actions = np.zeros((num_envs, self.model.nu))
         self._next_seed = [seed + i * 1_000_003 for i in range(num_envs)]
+        self._rngs: list[np.random.Generator | None] = [None] * num_envs
 
-    def _reset_one(self, i: int) -> np.ndarray:
-        obs, _ = self.envs[i].reset(seed=self._next_seed[i])
+    def _reset_one(self, i: int) -> None:
+        # Same seeding as HumanoidStonesEnv.reset(seed=...): gymnasium's np_random.
+        self._rngs[i], _ = gym.utils.seeding.np_random(self._next_seed[i])
         self._next_seed[i] += 1
-        self._episode[i] = (0.0, 0)
-        return obs
+        self.task.reset_one(i, self.datas[i], self._rngs[i])
 
     def reset(self) -> np.ndarray:
-        return np.stack([self._reset_one(i) for i in range(self.num_envs)])
+        for i in range(self.num_envs):
+            self._reset_one(i)
+        return self.task.observe(self.task.read(self.datas))
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.clip(np.asarray(actions, np.float64).reshape(self.num_envs, -1), -1.0, 1.0)
 
     def step_wait(self):
-        for env, a in zip(self.envs, self._actions):
-            env.data.ctrl[:] = a
+        for d, a in zip(self.datas, self._actions):
+            d.ctrl[:] = a
         if self._pool is None:
-            _physics(self.envs)
+            _physics(self.model, self.datas)
         else:
-            list(self._pool.map(_physics, self._groups))
-        obs = np.empty((self.num_envs,) + self.observation_space.shape, np.float32)
-        rews = np.empty(self.num_envs, np.float32)
-        dones = np.zeros(self.num_envs, bool)
-        infos: list[dict[str, Any]] = []
-        for i, env in enumerate(self.envs):
-            env._steps += 1
-            o, r, term, trunc, info = env._after_physics(self._actions[i])
-            ret, length = self._episode[i]
-            self._episode[i] = (ret + r, length + 1)
-            if term or trunc:
-                info = dict(info)
-                info["terminal_observation"] = o
-                info["TimeLimit.truncated"] = bool(trunc and not term)
-                o = self._reset_one(i)
-                dones[i] = True
-            obs[i], rews[i] = o, r
+            list(self._pool.map(lambda g: _physics(self.model, g), self._groups))
+        self.task.steps += 1
+        obs, reward, terms, fell, truncated, finite, _ = step_outputs(self.task, self.datas, self._actions)
+        dones = fell | truncated
+        infos = []
+        for i in range(self.num_envs):
+            info = {"reward_terms": {k: float(terms[k][i]) for k in TERMS},
+                    "stones_reached": int(self.task.target[i]) - 1}
+            if dones[i]:
+                info["terminal_observation"] = obs[i].copy()
+                info["TimeLimit.truncated"] = bool(truncated[i] and not fell[i])
+                self._reset_one(i)
             infos.append(info)
-        return obs, rews, dones, infos
+        if dones.any():
+            fresh = self.task.observe(self.task.read(self.datas))
+            obs[dones] = fresh[dones]
+        return obs, reward.astype(np.float32), dones, infos
 
     def close(self) -> None:
         if self._pool is not None:
@@ -84,18 +88,21 @@ class HumanoidStonesVecEnv(VecEnv):
     # ---- VecEnv plumbing -------------------------------------------------------------------
     def _targets(self, indices):
         if indices is None:
-            return range(self.num_envs)
-        return [indices] if isinstance(indices, int) else indices
+            return list(range(self.num_envs))
+        return [indices] if isinstance(indices, int) else list(indices)
 
     def get_attr(self, attr_name, indices=None):
-        return [getattr(self.envs[i], attr_name) for i in self._targets(indices)]
+        if attr_name == "curriculum_level":
+            return [int(self.task.level[i]) for i in self._targets(indices)]
+        raise AttributeError(f"HumanoidStonesVecEnv has no per-env attribute {attr_name!r}")
 
     def set_attr(self, attr_name, value, indices=None):
-        for i in self._targets(indices):
-            setattr(self.envs[i], attr_name, value)
+        if attr_name != "curriculum_level":
+            raise AttributeError(f"cannot set {attr_name!r} on HumanoidStonesVecEnv")
+        self.task.level[self._targets(indices)] = int(value)
 
     def env_method(self, method_name, *args, indices=None, **kwargs):
-        return [getattr(self.envs[i], method_name)(*args, **kwargs) for i in self._targets(indices)]
+        raise AttributeError("HumanoidStonesVecEnv has no per-env methods")
 
     def env_is_wrapped(self, wrapper_class, indices=None):
         return [False for _ in self._targets(indices)]

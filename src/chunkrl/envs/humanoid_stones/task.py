@@ -1,0 +1,209 @@
+"""The stepping-stone task's state, observation and reward, vectorised over N humanoids.
+
+One implementation serves the single env (N = 1) and the batched vector env (N envs),
+so both compute exactly the same numbers. Per step it reads each MjData once into
+stacked arrays (:class:`Physics`), then does all the maths as array operations: the
+per-env Python version spent ~0.3 ms per control step outside MuJoCo, against ~0.06 ms
+of physics (profiled, 16 envs, random actions).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from chunkrl.envs.humanoid_stones.stones import N_STONES, make_layout, stone_poses
+
+CONTROL_HZ = 60.0
+SUBSTEPS = 4  # physics steps of 1/240 s per control step
+MAX_STEPS = 1000
+DT = 1.0 / CONTROL_HZ
+OBS_ROBOT = 50
+OBS_TARGETS = 2  # next two stones, 5 values each
+OBS_DIM = OBS_ROBOT + 5 * OBS_TARGETS
+CONTACT_STEPS_TO_ADVANCE = 2
+STEP_BONUS = 50.0
+STEP_BONUS_SCALE = 0.25  # m
+TARGET_BONUS = 2.0
+TARGET_BONUS_RADIUS = 0.15  # m
+SPEED_LIMIT = 1.6  # m/s
+TALL_HEIGHT = 0.7  # m
+TALL_BONUS, FALL_PENALTY = 2.0, -1.0
+ENERGY_VEL_COEF, ENERGY_ACT_COEF = 4.5, 0.225
+JOINT_LIMIT_FRACTION, JOINT_LIMIT_COST = 0.99, 0.1
+PITCH_OK, ROLL_OK = (-0.2, 0.4), (-0.4, 0.4)
+FELL_MARGIN = 0.35  # m
+INIT_QPOS_NOISE, INIT_QVEL_NOISE = 0.05, 0.1
+TERMS = ("progress", "energy", "step_bonus", "target_bonus", "speed", "tall", "posture", "joints")
+
+
+@dataclass(frozen=True)
+class Physics:
+    """Stacked per-step readings of N MjData (shapes with a leading N)."""
+
+    qpos: np.ndarray  # (N, nq)
+    qvel: np.ndarray  # (N, nv)
+    root_pos: np.ndarray  # (N, 3)
+    root_quat: np.ndarray  # (N, 4) w, x, y, z
+    feet_pos: np.ndarray  # (N, 2, 3) right, left
+    touch: np.ndarray  # (N, 2) bool: foot on any stone
+    touch_target: np.ndarray  # (N,) bool: a foot on the env's target stone
+
+
+def rpy(quat: np.ndarray) -> np.ndarray:
+    """(N, 4) w, x, y, z -> (N, 3) roll, pitch, yaw."""
+    w, x, y, z = quat.T
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1, 1))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.stack([roll, pitch, yaw], axis=1)
+
+
+class StonesTask:
+    """Task state of N humanoids (layouts, target stone, counters) and the obs/reward maths."""
+
+    def __init__(self, model: mujoco.MjModel, n: int, level: int):
+        m = self.model = model
+        self.n = n
+        hinges = [j for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
+        self.qadr, self.vadr = m.jnt_qposadr[hinges], m.jnt_dofadr[hinges]
+        self.lo, self.hi = m.jnt_range[hinges, 0], m.jnt_range[hinges, 1]
+        body = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
+        geom = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
+        self.root = body("chest")
+        self.feet = np.array([body("right_foot"), body("left_foot")])
+        self.foot_of = np.full(m.ngeom, -1, np.int64)
+        for f, side in enumerate(("right", "left")):
+            self.foot_of[[geom(f"{side}_foot_a"), geom(f"{side}_foot_b")]] = f
+        self.stone_of = np.full(m.ngeom, -1, np.int64)
+        self.stone_of[[geom(f"stone{i}") for i in range(N_STONES)]] = np.arange(N_STONES)
+        self.stone_mocap = np.array([m.body_mocapid[body(f"stone{i}")] for i in range(N_STONES)])
+        self.level = np.full(n, int(level))
+        self.top = np.zeros((n, N_STONES, 3))
+        self.tilt = np.zeros((n, N_STONES, 2))
+        self.stone_yaw = np.zeros((n, N_STONES))
+        self.target = np.ones(n, np.int64)
+        self.contact_run = np.zeros(n, np.int64)
+        self.bonus_paid = np.zeros(n, bool)
+        self.steps = np.zeros(n, np.int64)
+        self.prev_dist = np.zeros(n)
+        self._rows = np.arange(n)
+
+    # ---- reading the simulators --------------------------------------------------------------
+    def read(self, datas) -> Physics:
+        qpos = np.stack([d.qpos for d in datas])
+        qvel = np.stack([d.qvel for d in datas])
+        xpos = np.stack([d.xpos for d in datas])
+        quat = np.stack([d.xquat[self.root] for d in datas])
+        touch = np.zeros((self.n, 2), bool)
+        touch_target = np.zeros(self.n, bool)
+        ncon = [d.ncon for d in datas]
+        if any(ncon):
+            g1 = np.concatenate([d.contact.geom1[:k] for d, k in zip(datas, ncon)])
+            g2 = np.concatenate([d.contact.geom2[:k] for d, k in zip(datas, ncon)])
+            env = np.repeat(self._rows, ncon)
+            f1, f2, k1, k2 = self.foot_of[g1], self.foot_of[g2], self.stone_of[g1], self.stone_of[g2]
+            hit1, hit2 = (f1 >= 0) & (k2 >= 0), (f2 >= 0) & (k1 >= 0)
+            foot = np.concatenate([f1[hit1], f2[hit2]])
+            stone = np.concatenate([k2[hit1], k1[hit2]])
+            who = np.concatenate([env[hit1], env[hit2]])
+            touch[who, foot] = True
+            touch_target[who[stone == self.target[who]]] = True
+        return Physics(qpos, qvel, xpos[:, self.root], quat, xpos[:, self.feet], touch, touch_target)
+
+    # ---- reset ------------------------------------------------------------------------------------
+    def reset_one(self, i: int, data: mujoco.MjData, rng: np.random.Generator) -> None:
+        mujoco.mj_resetData(self.model, data)
+        layout = make_layout(int(self.level[i]), rng)
+        self.top[i], self.tilt[i], self.stone_yaw[i] = layout.top, layout.tilt, layout.yaw
+        data.mocap_pos[self.stone_mocap], data.mocap_quat[self.stone_mocap] = stone_poses(layout)
+        q = data.qpos[self.qadr] + rng.uniform(-INIT_QPOS_NOISE, INIT_QPOS_NOISE, len(self.qadr))
+        data.qpos[self.qadr] = np.clip(q, self.lo, self.hi)
+        data.qvel[:] = rng.uniform(-INIT_QVEL_NOISE, INIT_QVEL_NOISE, self.model.nv)
+        data.qpos[2] += 0.01  # start just above stone 0
+        mujoco.mj_forward(self.model, data)
+        self.target[i], self.contact_run[i], self.bonus_paid[i], self.steps[i] = 1, 0, False, 0
+        d = self.top[i, 2, :2] - data.xpos[self.root][:2]  # progress is measured to the stone after the target
+        self.prev_dist[i] = float(np.hypot(d[0], d[1]))
+
+    # ---- maths ------------------------------------------------------------------------------------
+    def _stone(self, k: np.ndarray) -> np.ndarray:
+        return np.minimum(k, N_STONES - 1)
+
+    def progress_distance(self, ph: Physics) -> np.ndarray:
+        d = self.top[self._rows, self._stone(self.target + 1), :2] - ph.root_pos[:, :2]
+        return np.hypot(d[:, 0], d[:, 1])
+
+    def scaled_angles(self, ph: Physics) -> np.ndarray:
+        return 2.0 * (ph.qpos[:, self.qadr] - self.lo) / (self.hi - self.lo) - 1.0
+
+    def height(self, ph: Physics) -> np.ndarray:
+        """Root height above the lowest foot (obs[0] and the "tall" rule)."""
+        return ph.root_pos[:, 2] - ph.feet_pos[:, :, 2].min(axis=1)
+
+    def observe(self, ph: Physics) -> np.ndarray:
+        ang = rpy(ph.root_quat)
+        yaw = ang[:, 2]
+        c, s = np.cos(yaw), np.sin(yaw)
+        v = ph.qvel[:, 0:3]
+        vel = np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1], v[:, 2]], axis=1)  # yaw frame
+        robot = np.concatenate([self.height(ph)[:, None], vel, ang[:, :2], self.scaled_angles(ph),
+                                0.1 * ph.qvel[:, self.vadr], ph.touch.astype(float)], axis=1)
+        parts = [np.clip(robot, -5.0, 5.0)]
+        for k in range(OBS_TARGETS):
+            i = self._stone(self.target + k)
+            d = self.top[self._rows, i] - ph.root_pos
+            dist = np.hypot(d[:, 0], d[:, 1])
+            angle = np.arctan2(d[:, 1], d[:, 0]) - yaw
+            parts.append(np.stack([np.sin(angle) * dist, np.cos(angle) * dist, d[:, 2],
+                                   self.tilt[self._rows, i, 0], self.tilt[self._rows, i, 1]], axis=1))
+        return np.concatenate(parts, axis=1).astype(np.float32)
+
+    def reward(self, ph: Physics, actions: np.ndarray):
+        """Reward terms after a control step; advances targets. -> (reward, terms, fell, truncated)."""
+        rows = self._rows
+        dist = self.progress_distance(ph)
+        terms = {"progress": (self.prev_dist - dist) / DT}
+        qdot = ph.qvel[:, self.vadr]
+        terms["energy"] = -(ENERGY_VEL_COEF * np.abs(actions * 0.1 * qdot).mean(axis=1)
+                            + ENERGY_ACT_COEF * (actions ** 2).mean(axis=1))
+        # Step bonus once, on first contact with the target stone.
+        centre = self.top[rows, self.target, :2]
+        fd = np.hypot(*(ph.feet_pos[:, :, :2] - centre[:, None, :]).transpose(2, 0, 1)).min(axis=1)
+        pay = ph.touch_target & ~self.bonus_paid
+        terms["step_bonus"] = np.where(pay, STEP_BONUS * np.exp(-fd / STEP_BONUS_SCALE), 0.0)
+        self.bonus_paid |= pay
+        self.contact_run = np.where(ph.touch_target, self.contact_run + 1, 0)
+        reached = ph.touch_target & (self.contact_run >= CONTACT_STEPS_TO_ADVANCE) & (self.target < N_STONES - 1)
+        last = self.target == N_STONES - 1
+        near = np.hypot(*(ph.root_pos[:, :2] - centre).T) < TARGET_BONUS_RADIUS
+        terms["target_bonus"] = np.where(last & near, TARGET_BONUS, 0.0)
+        terms["speed"] = -np.maximum(np.hypot(ph.qvel[:, 0], ph.qvel[:, 1]) - SPEED_LIMIT, 0.0)
+        floor = np.minimum(self.top[rows, self.target - 1, 2], self.top[rows, self.target, 2]) + FELL_MARGIN
+        fell = (self.height(ph) <= TALL_HEIGHT) | (ph.root_pos[:, 2] < floor)
+        terms["tall"] = np.where(fell, FALL_PENALTY, TALL_BONUS)
+        ang = rpy(ph.root_quat)
+        roll, pitch = ang[:, 0], ang[:, 1]
+        bad_pitch = ~((PITCH_OK[0] < pitch) & (pitch < PITCH_OK[1]))
+        bad_roll = ~((ROLL_OK[0] < roll) & (roll < ROLL_OK[1]))
+        terms["posture"] = -(np.where(bad_pitch, np.abs(pitch), 0.0) + np.where(bad_roll, np.abs(roll), 0.0))
+        terms["joints"] = -JOINT_LIMIT_COST * (np.abs(self.scaled_angles(ph)) > JOINT_LIMIT_FRACTION).sum(axis=1)
+        self.target = np.where(reached, self.target + 1, self.target)
+        self.contact_run = np.where(reached, 0, self.contact_run)
+        self.bonus_paid &= ~reached
+        self.prev_dist = np.where(reached, self.progress_distance(ph), dist)
+        reward = sum(terms[k] for k in TERMS)
+        truncated = ~fell & (self.steps >= MAX_STEPS)
+        return reward, terms, fell, truncated
+
+    # ---- snapshot of one row -----------------------------------------------------------------
+    _FIELDS = ("level", "top", "tilt", "stone_yaw", "target", "contact_run", "bonus_paid", "steps", "prev_dist")
+
+    def get_row(self, i: int) -> dict:
+        return {k: np.copy(getattr(self, k)[i]) for k in self._FIELDS}
+
+    def set_row(self, i: int, row: dict) -> None:
+        for k in self._FIELDS:
+            getattr(self, k)[i] = row[k]
