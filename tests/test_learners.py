@@ -58,7 +58,8 @@ def test_rbcss_rollout_perturbs_about_as_the_schedule_says(expert):
     assert stats.rollout_steps == 20_000
     assert stats.perturbed_steps / stats.rollout_steps == pytest.approx(expect, abs=0.02)
     # every chunk's first label is the expert's deterministic action at its start state
-    np.testing.assert_allclose(batch.actions[:, 0], expert.act(batch.obs), atol=1e-4)
+    np.testing.assert_allclose(np.clip(batch.actions[:, 0], -2, 2), expert.act(batch.obs), atol=1e-4)
+    np.testing.assert_allclose(batch.actions[:, 0], expert.label(batch.obs), atol=1e-4)  # pre-clip labels
     assert 0 < len(batch) < stats.rollout_steps - stats.perturbed_steps
 
 
@@ -75,7 +76,7 @@ def test_rbcss_repeat_noise_repeats_the_last_action(expert):
         for t in range(len(s.obs)):
             if s.is_expert[t]:
                 np.testing.assert_allclose(s.actions[t], expert.act(s.obs[t][None])[0], atol=1e-6)
-                assert np.array_equal(s.labels[t], s.actions[t])
+                assert np.array_equal(np.clip(s.labels[t], -2, 2), s.actions[t])
             else:
                 n_pert += 1
                 assert np.isnan(s.labels[t]).all()
@@ -98,7 +99,8 @@ def test_dagger_labels_are_the_experts_rollout_from_the_restored_state(expert):
         obs, *_ = ref.step(np.array([0.5], np.float32))
     for h in range(4):
         a = expert.act(np.asarray(obs, np.float32)[None])[0]
-        np.testing.assert_allclose(labels[h], a, atol=1e-6)
+        np.testing.assert_allclose(np.clip(labels[h], -2, 2), a, atol=1e-6)
+        np.testing.assert_allclose(labels[h], expert.label(np.asarray(obs, np.float32)[None])[0], atol=1e-6)
         obs, *_ = ref.step(a)
 
 

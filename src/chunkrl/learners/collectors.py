@@ -49,9 +49,9 @@ def collect_bc(cursor: EnvCursor, expert: Expert, student: ChunkPolicy, steps: i
     rec = SegmentRecorder()
     for _ in range(steps):
         obs = cursor.obs
-        a = expert.act(obs[None])[0]
+        a, label = (x[0] for x in expert.act_and_label(obs[None]))
         r, done = cursor.step(a)
-        rec.add(obs, a, a, True, r)
+        rec.add(obs, a, label, True, r)
         if done:
             rec.cut()
     stats.rollout_steps += steps
@@ -64,7 +64,7 @@ def collect_dass(cursor: EnvCursor, expert: Expert, student: ChunkPolicy, steps:
     for _ in range(steps):
         obs = cursor.obs
         a = expert.sample(obs[None], rng)[0]  # stochastic states ...
-        label = expert.act(obs[None])[0]  # ... deterministic actions
+        label = expert.label(obs[None])[0]  # ... deterministic actions
         r, done = cursor.step(a)
         rec.add(obs, a, label, True, r)  # every step is labelled: windows are label chunks
         if done:
@@ -84,14 +84,14 @@ def expert_labels_from(cursor: EnvCursor, expert: Expert, H: int, stats: Collect
     obs = cursor.obs
     labels = []
     for h in range(H):
-        a = expert.act(obs[None])[0]
-        labels.append(a)
+        a, label = (x[0] for x in expert.act_and_label(obs[None]))
+        labels.append(label)
         if h == H - 1:
             break
         o, _, term, trunc, _ = env.step(a)
         stats.label_steps += 1
         if term or trunc:
-            labels.extend([a] * (H - 1 - h))
+            labels.extend([label] * (H - 1 - h))
             break
         obs = np.asarray(o, np.float32)
     set_state(env, snap)
@@ -161,7 +161,7 @@ def rbcss_rollout(cursor: EnvCursor, expert: Expert, student: ChunkPolicy, steps
         for k in range(length):
             obs = cursor.obs
             if not perturb:
-                a = label = expert.act(obs[None])[0]  # line 16
+                a, label = (x[0] for x in expert.act_and_label(obs[None]))  # line 16
             elif noise == "repeat":
                 a, label = last_action, np.full_like(last_action, np.nan)  # line 12
             elif noise == "student":
