@@ -43,3 +43,27 @@ def test_kill_then_resume_continues_from_checkpoint(tmp_path):
     for name in ("actor.safetensors", "critic.safetensors", "reference.json", "config.json"):
         assert (out / name).exists()
     assert len(list((out / "sb3_log").glob("segment-*"))) == 2
+
+
+def test_curriculum_steps_up_when_the_mean_return_passes_the_threshold(tmp_path):
+    from collections import deque
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
+    from chunkrl.experts.ppo import _curriculum_callback, preset
+
+    cfg = replace(preset("humanoid"), curriculum_threshold=1000.0)
+    venv = HumanoidStonesVecEnv(2, threads=1, curriculum_level=0)
+    cb = _curriculum_callback(tmp_path, cfg)
+    model = SimpleNamespace(ep_info_buffer=deque([{"r": 900.0, "l": 10}] * 30, maxlen=100), num_timesteps=0,
+                            get_env=lambda: venv, logger=None)
+    cb.init_callback(model)
+    cb.on_rollout_end()
+    assert venv.get_attr("curriculum_level") == [0, 0]  # 900 < 1000: stay
+    model.ep_info_buffer.extend([{"r": 1500.0, "l": 10}] * 100)
+    cb.on_rollout_end()
+    assert venv.get_attr("curriculum_level") == [1, 1] and len(model.ep_info_buffer) == 0
+    assert json.loads((tmp_path / "curriculum.json").read_text())["level"] == 1
+    venv.reset()
+    assert venv.task.level.tolist() == [1, 1]
