@@ -70,9 +70,15 @@ def _distill_config(args, H: int, learner: str):
 
 
 def _reference_or_none(task):
+    """The shipped reference.json for normalisation; None (no normalised fields) if there is none."""
     from chunkrl.shipped import shipped_reference
 
-    return shipped_reference(task) if task else None
+    if not task:
+        return None
+    try:
+        return shipped_reference(task)
+    except ChunkRLError:
+        return None
 
 
 def cmd_distill(args) -> int:
