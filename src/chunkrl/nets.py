@@ -77,3 +77,16 @@ def load_state(path: Path) -> dict[str, torch.Tensor]:
         return load_file(str(path))
     except Exception as exc:
         raise ChunkRLError(f"{path} is not a readable weights file ({exc.__class__.__name__})") from None
+
+
+def open_weights(path: Path, default_name: str, kind: str, what: str) -> tuple[Path, dict]:
+    """Resolve a weights file (a directory means ``dir/default_name``) and check its kind."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / default_name
+    if not path.is_file():
+        raise ChunkRLError(f"no {what} at {path}")
+    meta = read_meta(path)
+    if meta.get("kind") != kind:
+        raise ChunkRLError(f"{path} is not a {what} file")
+    return path, meta

@@ -16,7 +16,7 @@ import torch
 from torch import nn
 
 from chunkrl.errors import ChunkRLError
-from chunkrl.nets import load_state, read_meta, save_module
+from chunkrl.nets import load_state, open_weights, save_module
 
 
 class ChunkPolicy(nn.Module):
@@ -96,14 +96,7 @@ class ChunkPolicy(nn.Module):
 
     @classmethod
     def load(cls, path: Path) -> "ChunkPolicy":
-        path = Path(path)
-        if path.is_dir():
-            path = path / "policy.safetensors"
-        if not path.is_file():
-            raise ChunkRLError(f"no chunk policy at {path}")
-        meta = read_meta(path)
-        if meta.get("kind") != "chunk_policy":
-            raise ChunkRLError(f"{path} is not a chunk policy")
+        path, meta = open_weights(path, "policy.safetensors", "chunk_policy", "chunk policy")
         pol = cls(meta["obs_dim"], meta["act_dim"], meta["H"], meta["hidden"], meta["act_low"], meta["act_high"])
         try:
             pol.load_state_dict(load_state(path))

@@ -24,7 +24,7 @@ import torch
 
 from chunkrl.envs.state import get_state, set_state
 from chunkrl.errors import ChunkRLError
-from chunkrl.nets import load_state, mlp, read_meta, save_module
+from chunkrl.nets import load_state, mlp, open_weights, save_module
 
 ValueFn = Callable[[np.ndarray], np.ndarray]
 
@@ -107,14 +107,7 @@ class ChunkedValue:
 
     @classmethod
     def load(cls, path: Path) -> "ChunkedValue":
-        path = Path(path)
-        if path.is_dir():
-            path = path / "chunked_value.safetensors"
-        if not path.is_file():
-            raise ChunkRLError(f"no chunked value at {path}")
-        meta = read_meta(path)
-        if meta.get("kind") != "chunked_value":
-            raise ChunkRLError(f"{path} is not a chunked value file")
+        path, meta = open_weights(path, "chunked_value.safetensors", "chunked_value", "chunked value")
         net = mlp(meta["obs_dim"], meta["hidden"], meta["H"])
         net.load_state_dict(load_state(path))
         net.eval()
