@@ -56,12 +56,15 @@ def test_curriculum_steps_up_when_the_mean_return_passes_the_threshold(tmp_path)
     cfg = replace(preset("humanoid"), curriculum_threshold=1000.0)
     venv = HumanoidStonesVecEnv(2, threads=1, curriculum_level=0)
     cb = _curriculum_callback(tmp_path, cfg)
-    model = SimpleNamespace(ep_info_buffer=deque([{"r": 900.0, "l": 10}] * 30, maxlen=100), num_timesteps=0,
+    model = SimpleNamespace(ep_info_buffer=deque([{"r": 900.0, "l": 10, "stones_reached": 8}] * 30, maxlen=100), num_timesteps=0,
                             get_env=lambda: venv, logger=None)
     cb.init_callback(model)
     cb.on_rollout_end()
     assert venv.get_attr("curriculum_level") == [0, 0]  # 900 < 1000: stay
-    model.ep_info_buffer.extend([{"r": 1500.0, "l": 10}] * 100)
+    model.ep_info_buffer.extend([{"r": 2000.0, "l": 1000, "stones_reached": 0}] * 100)  # standing still
+    cb.on_rollout_end()
+    assert venv.get_attr("curriculum_level") == [0, 0]  # high return, no stones: stay
+    model.ep_info_buffer.extend([{"r": 1500.0, "l": 10, "stones_reached": 6}] * 100)
     cb.on_rollout_end()
     assert venv.get_attr("curriculum_level") == [1, 1] and len(model.ep_info_buffer) == 0
     assert json.loads((tmp_path / "curriculum.json").read_text())["level"] == 1

@@ -46,6 +46,10 @@ class PPOExpertConfig:
     curriculum: bool = False
     """Humanoid: start at level 0, step up when the mean training return exceeds curriculum_threshold."""
     curriculum_threshold: float = 1000.0
+    curriculum_min_stones: float = 5.0
+    """...and when the mean number of stones reached per training episode is at least this.
+    Return alone is met by standing still (tall bonus 2 x 1000 steps): our first humanoid run
+    climbed to level 5 in 3.7M steps while reaching 0 stones."""
     clip_range: float = 0.2
     ent_coef: float = 0.0
     vf_coef: float = 0.5
@@ -171,11 +175,14 @@ def _curriculum_callback(out: Path, cfg: PPOExpertConfig):
         def _on_rollout_end(self) -> None:
             buf = self.model.ep_info_buffer
             level = int(self.training_env.get_attr("curriculum_level")[0])
-            if len(buf) >= 20 and np.mean([e["r"] for e in buf]) > cfg.curriculum_threshold and level < 5:
+            stones = np.mean([e.get("stones_reached", 0) for e in buf]) if buf else 0.0
+            if (len(buf) >= 20 and np.mean([e["r"] for e in buf]) > cfg.curriculum_threshold
+                    and stones >= cfg.curriculum_min_stones and level < 5):
                 level += 1
                 self.training_env.set_attr("curriculum_level", level)
                 self.model.ep_info_buffer.clear()  # judge the new level on its own episodes
-            atomic_write_json(out / "curriculum.json", {"level": level, "timesteps": int(self.num_timesteps)})
+            atomic_write_json(out / "curriculum.json", {"level": level, "timesteps": int(self.num_timesteps),
+                                                        "mean_stones_reached": float(stones)})
 
     return Curriculum()
 
@@ -187,7 +194,8 @@ def make_vec(cfg: PPOExpertConfig, level: int = 0):
 
         from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
 
-        return VecMonitor(HumanoidStonesVecEnv(cfg.n_envs, seed=cfg.seed, curriculum_level=level))
+        return VecMonitor(HumanoidStonesVecEnv(cfg.n_envs, seed=cfg.seed, curriculum_level=level),
+                          info_keywords=("stones_reached",))
     from stable_baselines3.common.env_util import make_vec_env
 
     return make_vec_env(lambda: make_env(cfg.task), n_envs=cfg.n_envs, seed=cfg.seed)
