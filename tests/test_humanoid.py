@@ -198,3 +198,14 @@ def test_vectorised_stone_pose_matches_mujocos_quaternion_maths():
         pos, quat = stones.stone_pose(top, tilt, yaw)
         np.testing.assert_allclose(quat, q, atol=1e-12)
         np.testing.assert_allclose(pos, top - stones.STONE_HALF[2] * normal, atol=1e-12)
+
+
+def test_stall_time_out_is_a_training_aid_only():
+    venv = HumanoidStonesVecEnv(1, seed=0, curriculum_level=0, threads=1, stall_steps=5)
+    venv.reset()
+    a = np.zeros((1, 21))
+    dones = [venv.step(a)[2][0] for _ in range(5)]
+    assert dones == [False] * 4 + [True]  # 5 steps without a new stone
+    env = HumanoidStonesEnv(curriculum_level=0)  # evaluation env: no time-out
+    env.reset(seed=0)
+    assert env.task.stall_steps is None

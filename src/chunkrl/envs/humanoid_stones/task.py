@@ -64,9 +64,14 @@ def rpy(quat: np.ndarray) -> np.ndarray:
 class StonesTask:
     """Task state of N humanoids (layouts, target stone, counters) and the obs/reward maths."""
 
-    def __init__(self, model: mujoco.MjModel, n: int, level: int):
+    def __init__(self, model: mujoco.MjModel, n: int, level: int, stall_steps: int | None = None):
         m = self.model = model
         self.n = n
+        # Training aid, off by default (evaluation follows ALLSTEPS): end an episode after this
+        # many control steps without reaching a new stone. Without it our PPO settled on
+        # standing on stone 0 (2 x 1000 tall bonus), see ppo.py's curriculum_min_stones.
+        self.stall_steps = stall_steps
+        self.since_progress = np.zeros(n, np.int64)
         hinges = [j for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
         self.qadr, self.vadr = m.jnt_qposadr[hinges], m.jnt_dofadr[hinges]
         self.lo, self.hi = m.jnt_range[hinges, 0], m.jnt_range[hinges, 1]
@@ -125,6 +130,7 @@ class StonesTask:
         data.qpos[2] += 0.01  # start just above stone 0
         mujoco.mj_forward(self.model, data)
         self.target[i], self.contact_run[i], self.bonus_paid[i], self.steps[i] = 1, 0, False, 0
+        self.since_progress[i] = 0
         d = self.top[i, 2, :2] - data.xpos[self.root][:2]  # progress is measured to the stone after the target
         self.prev_dist[i] = float(np.hypot(d[0], d[1]))
 
@@ -195,11 +201,15 @@ class StonesTask:
         self.bonus_paid &= ~reached
         self.prev_dist = np.where(reached, self.progress_distance(ph), dist)
         reward = sum(terms[k] for k in TERMS)
+        self.since_progress = np.where(reached, 0, self.since_progress + 1)
+        if self.stall_steps is not None:
+            fell = fell | (self.since_progress >= self.stall_steps)  # ends like a fall, no extra penalty
         truncated = ~fell & (self.steps >= MAX_STEPS)
         return reward, terms, fell, truncated
 
     # ---- snapshot of one row -----------------------------------------------------------------
-    _FIELDS = ("level", "top", "tilt", "stone_yaw", "target", "contact_run", "bonus_paid", "steps", "prev_dist")
+    _FIELDS = ("level", "top", "tilt", "stone_yaw", "target", "contact_run", "bonus_paid", "steps", "prev_dist",
+               "since_progress")
 
     def get_row(self, i: int) -> dict:
         return {k: np.copy(getattr(self, k)[i]) for k in self._FIELDS}

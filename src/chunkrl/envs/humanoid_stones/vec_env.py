@@ -28,12 +28,13 @@ def _physics(model: mujoco.MjModel, datas) -> None:
 
 
 class HumanoidStonesVecEnv(VecEnv):
-    def __init__(self, num_envs: int, seed: int = 0, curriculum_level: int = 0, threads: int = 2):
+    def __init__(self, num_envs: int, seed: int = 0, curriculum_level: int = 0, threads: int = 2,
+                 stall_steps: int | None = None):
         if num_envs < 1 or threads < 1:
             raise ValueError("num_envs and threads must be >= 1")
         self.model = mujoco.MjModel.from_xml_path(str(XML))
         self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
-        self.task = StonesTask(self.model, num_envs, curriculum_level)
+        self.task = StonesTask(self.model, num_envs, curriculum_level, stall_steps)
         spaces = HumanoidStonesEnv(model=self.model)
         self.render_mode = None
         super().__init__(num_envs, spaces.observation_space, spaces.action_space)
