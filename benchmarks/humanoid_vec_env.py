@@ -13,7 +13,7 @@ from concurrent.futures import ThreadPoolExecutor
 import mujoco
 import numpy as np
 
-from chunkrl.envs.humanoid_stones.env import SUBSTEPS, XML
+from chunkrl.envs.humanoid_stones.env import SUBSTEPS
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
 
 

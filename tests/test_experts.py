@@ -1,7 +1,5 @@
 """The expert interface and its adapters: SB3 zip, torch module, callable, fitted V_o."""
 
-import zipfile
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np

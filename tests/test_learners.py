@@ -11,7 +11,7 @@ from chunkrl.data.rollouts import EnvCursor
 from chunkrl.envs import make_env
 from chunkrl.errors import ChunkRLError
 from chunkrl.experts.expert import load_expert
-from chunkrl.learners.collectors import CollectStats, collect_dagger, collect_rbcss, expert_labels_from
+from chunkrl.learners.collectors import CollectStats, collect_rbcss, expert_labels_from
 from chunkrl.learners.distill import DistillConfig, distill
 from chunkrl.policies.chunk_policy import ChunkPolicy
 from chunkrl.shipped import shipped_expert_dir

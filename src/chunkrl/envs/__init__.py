@@ -66,9 +66,6 @@ def make_env(task: str | None = None, env_id: str | None = None, **kwargs) -> gy
 def control_hz(env: gym.Env) -> float:
     """Control steps per simulated second, from the env's metadata or its timestep."""
     base = env.unwrapped
-    for attr in ("control_hz",):
-        if hasattr(base, attr):
-            return float(getattr(base, attr))
     if hasattr(base, "dt"):
         return 1.0 / float(base.dt)
     fps = base.metadata.get("render_fps")

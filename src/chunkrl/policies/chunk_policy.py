@@ -100,7 +100,7 @@ class ChunkPolicy(nn.Module):
         pol = cls(meta["obs_dim"], meta["act_dim"], meta["H"], meta["hidden"], meta["act_low"], meta["act_high"])
         try:
             pol.load_state_dict(load_state(path))
-        except RuntimeError as exc:
+        except RuntimeError:
             raise ChunkRLError(f"{path}: weights do not fit the stored architecture") from None
         pol.eval()
         return pol

@@ -38,7 +38,7 @@ def chunk_return_targets(env: gym.Env, chunk: np.ndarray, gamma: float, v_o: Val
     H = len(chunk)
     targets = np.empty(H)
     acc, disc = 0.0, 1.0
-    ended_at, end_value = None, 0.0
+    _ended_at, end_value = None, 0.0
     for h in range(H):
         obs, r, term, trunc, _ = env.step(chunk[h])
         acc += disc * float(r)
@@ -46,7 +46,6 @@ def chunk_return_targets(env: gym.Env, chunk: np.ndarray, gamma: float, v_o: Val
         if term or trunc:
             end_value = 0.0 if term else float(v_o(np.asarray(obs, np.float32)[None])[0])
             targets[h:] = acc + disc * end_value  # later prefixes cannot run past the episode
-            ended_at = h
             break
         targets[h] = acc + disc * float(v_o(np.asarray(obs, np.float32)[None])[0])
     set_state(env, snap)

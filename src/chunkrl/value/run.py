@@ -9,7 +9,7 @@ import numpy as np
 
 from chunkrl.envs import make_env
 from chunkrl.errors import ChunkRLError
-from chunkrl.evaluation.evaluate import run_episodes, write_eval
+from chunkrl.evaluation.evaluate import run_episodes
 from chunkrl.experts.expert import load_expert
 from chunkrl.nets import atomic_write_bytes, atomic_write_json
 from chunkrl.policies.chunk_policy import ChunkPolicy

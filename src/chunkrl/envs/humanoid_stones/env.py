@@ -29,7 +29,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from chunkrl.envs.humanoid_stones.stones import MAX_LEVEL, N_STONES
+from chunkrl.envs.humanoid_stones.stones import MAX_LEVEL
 from chunkrl.envs.humanoid_stones.task import (CONTROL_HZ, DT, FALL_PENALTY, OBS_DIM, OBS_ROBOT, SUBSTEPS, TERMS,
                                                StonesTask)
 
