@@ -209,3 +209,18 @@ def test_stall_time_out_is_a_training_aid_only():
     env = HumanoidStonesEnv(curriculum_level=0)  # evaluation env: no time-out
     env.reset(seed=0)
     assert env.task.stall_steps is None
+
+
+def test_vec_env_returns_the_new_episodes_first_observation_after_a_done():
+    venv = HumanoidStonesVecEnv(3, seed=5, curriculum_level=2, threads=1)
+    venv.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        obs, _, done, info = venv.step(rng.uniform(-1, 1, (3, 21)))
+        if done.any():
+            break
+    assert done.any()
+    for i in np.flatnonzero(done):
+        fresh, _ = HumanoidStonesEnv(curriculum_level=2).reset(seed=int(5 + i * 1_000_003 + 1))
+        np.testing.assert_array_equal(obs[i], fresh)
+        assert info[i]["terminal_observation"].shape == (60,)

@@ -97,25 +97,28 @@ class StonesTask:
         self._rows = np.arange(n)
 
     # ---- reading the simulators --------------------------------------------------------------
-    def read(self, datas) -> Physics:
+    def read(self, datas, rows: np.ndarray | None = None) -> Physics:
+        """Stack the readings of ``datas``, which are the simulators of task rows ``rows`` (default all)."""
+        rows = self._rows if rows is None else rows
+        n = len(rows)
         qpos = np.stack([d.qpos for d in datas])
         qvel = np.stack([d.qvel for d in datas])
         xpos = np.stack([d.xpos for d in datas])
         quat = np.stack([d.xquat[self.root] for d in datas])
-        touch = np.zeros((self.n, 2), bool)
-        touch_target = np.zeros(self.n, bool)
+        touch = np.zeros((n, 2), bool)
+        touch_target = np.zeros(n, bool)
         ncon = [d.ncon for d in datas]
         if any(ncon):
             g1 = np.concatenate([d.contact.geom1[:k] for d, k in zip(datas, ncon)])
             g2 = np.concatenate([d.contact.geom2[:k] for d, k in zip(datas, ncon)])
-            env = np.repeat(self._rows, ncon)
+            env = np.repeat(np.arange(n), ncon)
             f1, f2, k1, k2 = self.foot_of[g1], self.foot_of[g2], self.stone_of[g1], self.stone_of[g2]
             hit1, hit2 = (f1 >= 0) & (k2 >= 0), (f2 >= 0) & (k1 >= 0)
             foot = np.concatenate([f1[hit1], f2[hit2]])
             stone = np.concatenate([k2[hit1], k1[hit2]])
             who = np.concatenate([env[hit1], env[hit2]])
             touch[who, foot] = True
-            touch_target[who[stone == self.target[who]]] = True
+            touch_target[who[stone == self.target[rows][who]]] = True
         return Physics(qpos, qvel, xpos[:, self.root], quat, xpos[:, self.feet], touch, touch_target)
 
     # ---- reset ------------------------------------------------------------------------------------
@@ -149,7 +152,9 @@ class StonesTask:
         """Root height above the lowest foot (obs[0] and the "tall" rule)."""
         return ph.root_pos[:, 2] - ph.feet_pos[:, :, 2].min(axis=1)
 
-    def observe(self, ph: Physics) -> np.ndarray:
+    def observe(self, ph: Physics, rows: np.ndarray | None = None) -> np.ndarray:
+        """Observations of the rows ``ph`` was read for (default all)."""
+        rows = self._rows if rows is None else rows
         ang = rpy(ph.root_quat)
         yaw = ang[:, 2]
         c, s = np.cos(yaw), np.sin(yaw)
@@ -159,12 +164,12 @@ class StonesTask:
                                 0.1 * ph.qvel[:, self.vadr], ph.touch.astype(float)], axis=1)
         parts = [np.clip(robot, -5.0, 5.0)]
         for k in range(OBS_TARGETS):
-            i = self._stone(self.target + k)
-            d = self.top[self._rows, i] - ph.root_pos
+            i = self._stone(self.target[rows] + k)
+            d = self.top[rows, i] - ph.root_pos
             dist = np.hypot(d[:, 0], d[:, 1])
             angle = np.arctan2(d[:, 1], d[:, 0]) - yaw
             parts.append(np.stack([np.sin(angle) * dist, np.cos(angle) * dist, d[:, 2],
-                                   self.tilt[self._rows, i, 0], self.tilt[self._rows, i, 1]], axis=1))
+                                   self.tilt[rows, i, 0], self.tilt[rows, i, 1]], axis=1))
         return np.concatenate(parts, axis=1).astype(np.float32)
 
     def reward(self, ph: Physics, actions: np.ndarray):

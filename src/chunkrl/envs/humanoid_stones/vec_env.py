@@ -77,9 +77,10 @@ class HumanoidStonesVecEnv(VecEnv):
                 info["TimeLimit.truncated"] = bool(truncated[i] and not fell[i])
                 self._reset_one(i)
             infos.append(info)
-        if dones.any():
-            fresh = self.task.observe(self.task.read(self.datas))
-            obs[dones] = fresh[dones]
+        if dones.any():  # first observations of the new episodes, for the reset rows only
+            rows = np.flatnonzero(dones)
+            datas = [self.datas[i] for i in rows]
+            obs[rows] = self.task.observe(self.task.read(datas, rows), rows)
         return obs, reward.astype(np.float32), dones, infos
 
     def close(self) -> None:
