@@ -38,7 +38,11 @@ XML = Path(__file__).with_name("humanoid.xml")
 
 def step_outputs(task: StonesTask, datas, actions: np.ndarray):
     """Shared by the single and the batched env: read physics, reward, observe, flag non-finite."""
-    finite = np.array([np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all() for d in datas])
+    # MuJoCo resets a diverging simulation by itself (warning BADQACC) and carries on from
+    # qpos0, so a NaN check alone misses it: the counter (cleared by mj_resetData) is checked too.
+    bad_qacc = mujoco.mjtWarning.mjWARN_BADQACC
+    finite = np.array([d.warning[bad_qacc].number == 0 and np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()
+                       for d in datas])
     with np.errstate(invalid="ignore", over="ignore"):
         ph = task.read(datas)
         reward, terms, fell, truncated = task.reward(ph, actions)
