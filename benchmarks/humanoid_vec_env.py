@@ -1,7 +1,8 @@
 """Batched humanoid control steps/s against the raw physics limit, side by side in one run.
 
 Raw limit: the same model and the same N MjData stepped with bare mj_step, 4 substeps per
-control step, on the same thread pool (both cores), with random controls. Batched: the
+control step, on the same thread pool (both cores), with the same random controls and the
+env's resets replayed at the same steps (identical trajectories). Batched: the
 HumanoidStonesVecEnv doing the same plus observations, rewards, contacts and resets.
 Prints the ratio (goal >= 0.8). Run: python benchmarks/humanoid_vec_env.py [--envs 16]
 """
@@ -35,31 +36,54 @@ def main():
     acts = rng.uniform(-0.2, 0.2, (args.steps, args.envs, model.nu))
 
     index = {id(d): i for i, d in enumerate(datas)}
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    resets: dict[int, list[tuple[int, np.ndarray]]] = {}
+
+    def state_of(d):
+        s = np.empty(mujoco.mj_stateSize(model, spec))
+        mujoco.mj_getState(model, d, s, spec)
+        return s
 
     def raw_group(group, t):
         for d in group:
-            d.ctrl[:] = acts[t, index[id(d)]]
+            i = index[id(d)]
+            d.ctrl[:] = acts[t, i]
             for _ in range(SUBSTEPS):
                 mujoco.mj_step(model, d)
 
-    raw_rates, vec_rates = [], []
+    raw_rates, vec_rates, shares = [], [], []
     for _ in range(args.repeats):
         venv.reset()
-        for d, e in zip(datas, venv.datas):  # the raw copies start from the same standing states
+        start = [state_of(d) for d in venv.datas]
+        venv.physics_seconds = 0.0
+        resets.clear()
+        wall = 0.0
+        for t in range(args.steps):
+            t0 = time.perf_counter()
+            _, _, dones, _ = venv.step(acts[t])
+            wall += time.perf_counter() - t0
+            if dones.any():  # recorded (untimed) for the raw replay
+                resets[t] = [(i, state_of(venv.datas[i])) for i in np.flatnonzero(dones)]
+        vec_rates.append(args.steps * args.envs / wall)
+        shares.append(venv.physics_seconds / wall)
+        # Raw: the same physics from the same states with the same controls and the same
+        # resets at the same steps, so both runs simulate identical trajectories (contacts
+        # included: without the resets the raw bodies would drop through the void after a
+        # fall, contact-free and cheaper than the env's).
+        for d, s0 in zip(datas, start):
             mujoco.mj_resetData(model, d)
-            d.qpos[:], d.qvel[:], d.mocap_pos[:], d.mocap_quat[:] = e.qpos, e.qvel, e.mocap_pos, e.mocap_quat
+            mujoco.mj_setState(model, d, s0, spec)
         t0 = time.perf_counter()
         for t in range(args.steps):
             list(pool.map(lambda g: raw_group(g, t), groups))
+            for i, s1 in resets.get(t, ()):
+                mujoco.mj_resetData(model, datas[i])
+                mujoco.mj_setState(model, datas[i], s1, spec)
         raw_rates.append(args.steps * args.envs / (time.perf_counter() - t0))
-        venv.reset()
-        t0 = time.perf_counter()
-        for t in range(args.steps):
-            venv.step(acts[t])
-        vec_rates.append(args.steps * args.envs / (time.perf_counter() - t0))
     raw, vec = np.median(raw_rates), np.median(vec_rates)
     print(f"envs {args.envs}, threads {args.threads}: raw physics {raw:,.0f} control steps/s "
           f"({raw * SUBSTEPS:,.0f} mj_step/s); batched env {vec:,.0f} control steps/s; ratio {vec / raw:.2f} (goal >= 0.8)")
+    print(f"  physics share of the batched env's own step time (same trajectories): {np.median(shares):.2f}")
 
 
 if __name__ == "__main__":

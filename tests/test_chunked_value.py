@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from chunkrl.runtime.executors import AdaptiveExecutor, VariableLengthExecutor, regret_threshold
-from chunkrl.value.chunked_value import (ChunkedValueConfig, chunk_return_targets, collect_targets,
+from chunkrl.value.chunked_value import (ChunkedValue, ChunkedValueConfig, chunk_return_targets, collect_targets,
                                          fit_chunked_value, regret)
 
 
@@ -108,3 +108,69 @@ def test_variable_length_commits_to_the_longest_good_prefix():
     assert [float(ex.act(np.zeros(1))[0]) for _ in range(3)] == [0, 1, 0]  # longest of first 3 is h = 2
     ex = VariableLengthExecutor(expert, v_o, chunk, lambda o: np.array([[1.0, 1.0, 1.0, 1.0]]), rho=0.1)
     assert float(ex.act(np.zeros(1))[0]) == -1 and ex.stats.decisions[0]["h"] == 1
+
+
+def test_paired_regret_by_hand():
+    from chunkrl.value.chunked_value import expert_return_targets, paired_regret_targets
+
+    env = Counter()
+    env.reset()
+    env.t = 3
+    g = 0.5
+    expert = lambda o: np.full((len(o), 1), 2.0, np.float32)  # closed loop: always a = 2
+    chunk = np.array([[1.0], [2.0], [-1.0]])
+    # expert rewards 2+3, 2+4, 2+5 at states t = 4, 5, 6
+    e = [5 + g * 40, 5 + g * 6 + g**2 * 50, 5 + g * 6 + g**2 * 7 + g**3 * 60]
+    np.testing.assert_allclose(expert_return_targets(env, np.array([3.0]), expert, 3, g, V_O), e)
+    c = chunk_return_targets(env, chunk, g, V_O)
+    np.testing.assert_allclose(paired_regret_targets(env, np.array([3.0]), chunk, expert, g, V_O), np.array(e) - c)
+    assert env.t == 3  # restored after both roll-outs
+
+
+class NoisyDrift(Counter):
+    """reward = a + noise, the noise from the env's own RNG (saved and restored with the state)."""
+
+    def step(self, a):
+        r = float(a[0]) + float(self.np_random.normal(0.0, 10.0))
+        self.t += 1
+        return np.array([self.t], np.float32), r, self.t >= self.T, False, {}
+
+    def get_state(self):
+        return {"t": self.t, "rng": self.np_random.bit_generator.state}
+
+    def set_state(self, s):
+        self.t, self.np_random.bit_generator.state = s["t"], s["rng"]
+
+
+def test_paired_regret_cancels_shared_noise():
+    # Both roll-outs draw the same disturbances, so D = sum gamma^i (a_expert - a_chunk) exactly
+    # although each return alone has std ~10.
+    from chunkrl.value.chunked_value import paired_regret_targets
+
+    env = NoisyDrift()
+    env.reset(seed=1)
+    expert = lambda o: np.full((len(o), 1), 1.0, np.float32)
+    chunk = np.zeros((4, 1))
+    zero_v = lambda o: np.zeros(len(o))
+    d = paired_regret_targets(env, np.array([0.0]), chunk, expert, 0.9, zero_v)
+    np.testing.assert_allclose(d, np.cumsum(0.9 ** np.arange(4)), atol=1e-9)
+
+
+def test_paired_fit_feeds_the_executor_its_regret(tmp_path):
+    # as_v_c(V_o) returns V_o - D, so Algorithm 2's V_o - V_c is the fitted regret D itself.
+    env = Counter(T=20)
+    expert = lambda o: np.full((len(o), 1), 1.0, np.float32)
+    X, Y = collect_targets(env, lambda o: np.zeros((len(o), 2, 1)), 0.9, V_O, episodes=1, seed=0, expert_act=expert)
+    np.testing.assert_allclose(Y[:-1], np.tile([1.0, 1.9], (19, 1)), atol=1e-5)  # one unit of reward per step
+    vc, m = fit_chunked_value(np.repeat(X, 20, 0), np.repeat(Y, 20, 0), 0.9,
+                              ChunkedValueConfig(epochs=200, hidden=(32,), target="paired_regret"))
+    assert vc.target == "paired_regret" and m["target"] == "paired_regret"
+    v_c = vc.as_v_c(V_O)(X[2:17])
+    np.testing.assert_allclose(V_O(X[2:17])[:, None] - v_c, vc.value(X[2:17]), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(vc.value(X[2:17]), Y[2:17], atol=0.15)
+    vc.save(tmp_path)
+    back = ChunkedValue.load(tmp_path)
+    assert back.target == "paired_regret"
+    np.testing.assert_allclose(back.as_v_c(V_O)(X[2:17]), v_c, rtol=1e-6)
+    with pytest.raises(Exception):
+        ChunkedValueConfig(target="advantage")

@@ -179,10 +179,12 @@ def cmd_fit_value(args) -> int:
     from chunkrl.value.chunked_value import ChunkedValueConfig
     from chunkrl.value.run import run_fit_value
 
-    cfg = ChunkedValueConfig(episodes=args.episodes, epochs=args.epochs, seed=args.seed)
+    cfg = ChunkedValueConfig(episodes=args.episodes, epochs=args.epochs, seed=args.seed,
+                             target=args.target.replace("-", "_"))
     m = run_fit_value(Path(args.policy), Path(args.out), args.task, args.env_id,
                       expert_path_for(args, Path(args.policy)), cfg)
-    print(f"V_c fitted on {m['samples']} states: held-out MSE {m['val_mse']:.4g} (target std {m['target_std']:.4g}) -> {args.out}")
+    what = "V_c" if args.target == "value" else "paired regret D"
+    print(f"{what} fitted on {m['samples']} states: held-out MSE {m['val_mse']:.4g} (target std {m['target_std']:.4g}) -> {args.out}")
     return 0
 
 
@@ -290,6 +292,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--expert", help="expert with V_o (default: the one the policy was distilled from)")
     f.add_argument("--episodes", type=_positive_int, default=30, help="pi^H roll-outs (default 30)")
     f.add_argument("--epochs", type=_positive_int, default=100)
+    f.add_argument("--target", choices=("value", "paired-regret"), default="value",
+                   help="value: V_c^h by Eq. 5.1 (thesis); paired-regret: fit the regret directly from "
+                        "expert and chunk roll-outs out of one saved state (common random numbers)")
     f.add_argument("--seed", type=int, default=0)
     f.add_argument("--out", required=True)
     f.set_defaults(func=cmd_fit_value)

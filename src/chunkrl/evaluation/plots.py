@@ -145,6 +145,10 @@ def plot_rho_sweep(out: Path) -> list[Path]:
     axes[1].axhline(expert["control_hz"], color="k", ls=":", label="single-step expert")
     axes[1].set(xlabel="rho", ylabel="effective control frequency (Hz)", title="queries per simulated second")
     axes[1].legend(fontsize=7)
+    rhos = [r["rho"] for r in rows if r["rho"] is not None]
+    if rhos and min(rhos) > 0 and max(rhos) / min(rhos) > 20:  # sweeps over decades read better on a log axis
+        for ax in axes:
+            ax.set_xscale("log")
     paths.append(_save(fig, out / "fig6_9_rho_sweep.png"))
     trace = json.loads((out / "regret_trace.json").read_text())
     fig, ax = plt.subplots(figsize=(9, 3.8))

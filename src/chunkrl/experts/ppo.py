@@ -47,7 +47,10 @@ class PPOExpertConfig:
     """Humanoid: start at level 0, step up when the mean training return exceeds curriculum_threshold."""
     curriculum_threshold: float = 1000.0
     stall_steps: int | None = None
-    """Humanoid training only: end an episode after this many steps without a new stone."""
+    """Humanoid training only: end an episode (as a fall, no bootstrap) after this many steps
+    without a new stone. 300 steps was too weak a push off the standing optimum: at gamma 0.99
+    the lost tail is worth 0.99^300 x 2/(1-0.99) ~ 10 from the first step; 120 steps (2 s,
+    a slow 0.4 m/s walk to the next stone) costs a stander ~60 of its ~200."""
     curriculum_min_stones: float = 5.0
     """...and when the mean number of stones reached per training episode is at least this.
     Return alone is met by standing still (tall bonus 2 x 1000 steps): our first humanoid run
@@ -87,8 +90,10 @@ PRESETS: dict[str, PPOExpertConfig] = {
     "humanoid": PPOExpertConfig(
         task="humanoid", hidden=(256,) * 5, total_timesteps=60_000_000, n_envs=16, n_steps=512,
         batch_size=1024, n_epochs=10, gamma=0.99, gae_lambda=0.95, learning_rate=3e-4,
-        lr_decay_per_update=0.99 ** (16 * 512 / 40_000), lr_min=3e-5,  # x0.99 per 40k steps, as ALLSTEPS adam_eps=1e-5, max_grad_norm=2.0, ent_coef=0.0, vf_coef=1.0,
-        log_std_init=-1.5, curriculum=True, stall_steps=300, checkpoint_every=100_000, eval_episodes=20),
+        # x0.99 per 40k steps, as ALLSTEPS.
+        lr_decay_per_update=0.99 ** (16 * 512 / 40_000), lr_min=3e-5,
+        adam_eps=1e-5, max_grad_norm=2.0, ent_coef=0.0, vf_coef=1.0,
+        log_std_init=-1.5, curriculum=True, stall_steps=120, checkpoint_every=100_000, eval_episodes=20),
     "pointmass": PPOExpertConfig(
         task="pointmass", hidden=(256, 256, 256), total_timesteps=2_000_000, n_envs=8, n_steps=1024,
         batch_size=512, gamma=0.995, gae_lambda=0.95, learning_rate=3e-4, lr_decay=True, log_std_init=-1.0),

@@ -33,7 +33,8 @@ def run_fit_value(policy_dir: Path, out: Path, task, env_id, expert_path: Path, 
         net = fit_value(expert, make_env(task, env_id=env_id), vcfg, np.random.default_rng(cfg.seed))
         save_value(net, out, expert.obs_dim, vcfg)
         expert = expert.with_value(module_value_fn(net), vcfg.gamma)
-    X, Y = collect_targets(env, policy.predict_chunk, expert.gamma, expert.value, cfg.episodes, seed=3_000_000 + cfg.seed)
+    X, Y = collect_targets(env, policy.predict_chunk, expert.gamma, expert.value, cfg.episodes, seed=3_000_000 + cfg.seed,
+                           expert_act=expert.act if cfg.target == "paired_regret" else None)
     vc, metrics = fit_chunked_value(X, Y, expert.gamma, cfg)
     vc.save(out)
     write_config(out, cfg, kind="chunked-value", task=task, env_id=env_id, policy=str(Path(policy_dir).resolve()),
@@ -56,10 +57,10 @@ def make_adaptive(kind: str, expert, policy: ChunkPolicy, vc: ChunkedValue, rho:
     if vc.H != policy.H:
         raise ChunkRLError(f"chunked value has H = {vc.H} but the policy has H = {policy.H}")
     if kind == "adaptive":
-        return AdaptiveExecutor(expert.act, expert.value, policy.predict_chunk, vc.value, rho, scale)
+        return AdaptiveExecutor(expert.act, expert.value, policy.predict_chunk, vc.as_v_c(expert.value), rho, scale)
     if H_max is not None and H_max > policy.H:
         raise ChunkRLError(f"--H-max {H_max} exceeds the policy's H = {policy.H}")
-    return VariableLengthExecutor(expert.act, expert.value, policy.predict_chunk, vc.value, rho, H_max, scale)
+    return VariableLengthExecutor(expert.act, expert.value, policy.predict_chunk, vc.as_v_c(expert.value), rho, H_max, scale)
 
 
 def run_rho_sweep(args) -> list[Path]:
@@ -104,8 +105,12 @@ def _pick(s: dict) -> dict:
     return {k: s[k] for k in keys if k in s}
 
 
-def _regret_trace(env, expert, policy, vc, rho, scale, seed) -> dict:
-    ex = AdaptiveExecutor(expert.act, expert.value, policy.predict_chunk, vc.value, rho, scale)
+def _regret_trace(env, expert, policy, vc, rho, scale, seed, pooled_episodes: int = 20) -> dict:
+    """One episode's regret decisions (Fig. 6.8) and, pooled over ``pooled_episodes``
+    episodes, how regret relates to the elevation (PointMass: the disturbance grows as 1/h,
+    so regret should rise near the ground). One episode holds ~50-150 decisions, too few
+    for a stable rank correlation, hence the pool."""
+    ex = AdaptiveExecutor(expert.act, expert.value, policy.predict_chunk, vc.as_v_c(expert.value), rho, scale)
     elev = []
 
     def on_step(i, obs, r, info):
@@ -113,15 +118,26 @@ def _regret_trace(env, expert, policy, vc, rho, scale, seed) -> dict:
 
     run_episodes(env, ex, 1, seed, on_step=on_step)
     out = {"rho": rho, "decisions": ex.stats.decisions, "elevation": elev}
-    if elev and elev[0] is not None:
-        # Regret against the elevation of the state it was computed in (PointMass: the
-        # disturbance grows as 1/h, so regret should rise near the ground).
-        pairs = [(elev[d["t"] - 1], d["regret"]) for d in ex.stats.decisions if d["t"] >= 1]
-        h, r = np.array(pairs).T
-        rank = lambda x: np.argsort(np.argsort(x))
-        out["spearman_regret_vs_elevation"] = float(np.corrcoef(rank(h), rank(r))[0, 1])
-        lo = h < np.median(h)
-        out["mean_regret_low_half"], out["mean_regret_high_half"] = float(r[lo].mean()), float(r[~lo].mean())
+    if not elev or elev[0] is None:
+        return out
+    # Pool: regret at every decision state of adaptive roll-outs, with the elevation of that
+    # state (the decision at step t is taken in the state reached after step t - 1).
+    h_all, r_all = [], []
+    for ep in range(pooled_episodes):
+        ex = AdaptiveExecutor(expert.act, expert.value, policy.predict_chunk, vc.as_v_c(expert.value), rho, scale)
+        e = []
+        run_episodes(env, ex, 1, seed + ep, on_step=lambda i, obs, r, info: e.append(info["elevation"]))
+        for d in ex.stats.decisions:
+            if d["t"] >= 1:
+                h_all.append(e[d["t"] - 1])
+                r_all.append(d["regret"])
+    h, r = np.array(h_all), np.array(r_all)
+    rank = lambda x: np.argsort(np.argsort(x))
+    lo = h < np.median(h)
+    out.update({"pooled_episodes": pooled_episodes, "pooled_decisions": int(len(h)),
+                "spearman_regret_vs_elevation": float(np.corrcoef(rank(h), rank(r))[0, 1]),
+                "mean_regret_low_half": float(r[lo].mean()), "mean_regret_high_half": float(r[~lo].mean()),
+                "median_elevation": float(np.median(h))})
     return out
 
 
@@ -131,7 +147,8 @@ def write_rho_table(out: Path) -> Path:
     lines = ["| executor | rho | normalised return +- s.e. | return +- s.e. | chunk usage | control Hz |",
              "|---|---|---|---|---|---|"]
     for r in data["rows"]:
-        lines.append(f"| {r['executor']} | {fmt(r['rho'], 2)} | {fmt(r.get('normalized_mean'))} +- {fmt(r.get('normalized_stderr'))} | "
+        rho = "-" if r["rho"] is None else f"{r['rho']:g}"
+        lines.append(f"| {r['executor']} | {rho} | {fmt(r.get('normalized_mean'))} +- {fmt(r.get('normalized_stderr'))} | "
                      f"{fmt(r['mean'], 1)} +- {fmt(r['stderr'], 1)} | {fmt(r['chunk_usage'], 2)} | {fmt(r['control_hz'], 2)} |")
     path = Path(out) / "rho_sweep.md"
     atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())

@@ -10,6 +10,7 @@ bare ``mj_step`` on the same threads.
 
 from __future__ import annotations
 
+import time
 from concurrent.futures import ThreadPoolExecutor
 
 import gymnasium as gym
@@ -43,6 +44,8 @@ class HumanoidStonesVecEnv(VecEnv):
         self._actions = np.zeros((num_envs, self.model.nu))
         self._next_seed = [seed + i * 1_000_003 for i in range(num_envs)]
         self._rngs: list[np.random.Generator | None] = [None] * num_envs
+        self.physics_seconds = 0.0
+        """Wall time spent inside the physics thread pool (the rest of step() is Python)."""
 
     def _reset_one(self, i: int) -> None:
         # Same seeding as HumanoidStonesEnv.reset(seed=...): gymnasium's np_random.
@@ -61,10 +64,12 @@ class HumanoidStonesVecEnv(VecEnv):
     def step_wait(self):
         for d, a in zip(self.datas, self._actions):
             d.ctrl[:] = a
+        t0 = time.perf_counter()
         if self._pool is None:
             _physics(self.model, self.datas)
         else:
             list(self._pool.map(lambda g: _physics(self.model, g), self._groups))
+        self.physics_seconds += time.perf_counter() - t0  # read by benchmarks/humanoid_vec_env.py
         self.task.steps += 1
         obs, reward, terms, fell, truncated, finite, _ = step_outputs(self.task, self.datas, self._actions)
         dones = fell | truncated
