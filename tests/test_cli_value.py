@@ -46,3 +46,18 @@ def test_rho_sweep_writes_table_and_figures(policy_and_value, tmp_path):
     assert kinds == ["fixed", "expert", "adaptive", "adaptive", "variable", "variable"]
     for name in ("rho_sweep.md", "fig6_9_rho_sweep.png", "fig6_8_regret_trace.png", "regret_trace.json"):
         assert (out / name).is_file()
+
+
+def test_paired_regret_fit_sweep_and_tradeoff_plot(policy_and_value, tmp_path):
+    root = policy_and_value
+    assert main(["fit-value", "--task", "pendulum", "--policy", str(root / "pi"), "--episodes", "2", "--epochs", "5",
+                 "--target", "paired-regret", "--out", str(tmp_path / "pv")]) == 0
+    fit = json.loads((tmp_path / "pv" / "fit.json").read_text())
+    assert fit["target"] == "paired_regret" and fit["samples"] == 400  # 2 Pendulum episodes x 200 states
+    out = tmp_path / "prs"
+    assert main(["rho-sweep", "--task", "pendulum", "--policy", str(root / "pi"), "--value", str(tmp_path / "pv"),
+                 "--rhos", "0.1", "--episodes", "2", "--scale", "abs", "--executors", "adaptive", "--out", str(out)]) == 0
+    assert "lowest control rate" in (out / "rho_sweep.md").read_text()
+    png = tmp_path / "t.png"
+    assert main(["plot", "--tradeoff", str(out), "--out", str(png)]) == 0 and png.stat().st_size > 1000
+    assert main(["plot", "--tradeoff", str(tmp_path / "pv"), "--out", str(png)]) == 2  # no rho_sweep.json there

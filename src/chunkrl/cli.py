@@ -110,8 +110,19 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from chunkrl.evaluation.plots import plot_sweep
+    from chunkrl.evaluation.plots import plot_rate_tradeoff, plot_sweep
 
+    if args.tradeoff:
+        if args.out is None:
+            raise ChunkRLError("--tradeoff needs --out FILE.png")
+        for d in args.tradeoff:
+            if not (Path(d) / "rho_sweep.json").is_file():
+                raise ChunkRLError(f"{d} holds no rho_sweep.json (run chunkrl rho-sweep first)")
+        print(plot_rate_tradeoff([Path(d) for d in args.tradeoff], Path(args.out),
+                                 Path(args.sweep) if args.sweep else None))
+        return 0
+    if args.sweep is None:
+        raise ChunkRLError("plot needs --sweep DIR or --tradeoff DIR [DIR ...] --out FILE")
     for path in plot_sweep(Path(args.sweep)):
         print(path)
     return 0
@@ -337,7 +348,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     pl = sub.add_parser("plot", help="redraw a sweep's figures from its logged files",
                         description="Redraw the PNG figures of a sweep directory from its log files.")
-    pl.add_argument("--sweep", required=True, help="sweep directory")
+    pl.add_argument("--sweep", help="sweep directory (its figures; with --tradeoff: the fixed-chunk points)")
+    pl.add_argument("--tradeoff", nargs="+", metavar="RHO_DIR",
+                    help="rho-sweep dirs: draw normalised return against control rate into --out")
+    pl.add_argument("--out", help="PNG path for --tradeoff")
     pl.set_defaults(func=cmd_plot)
     return p
 

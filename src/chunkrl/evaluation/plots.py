@@ -162,3 +162,46 @@ def plot_rho_sweep(out: Path) -> list[Path]:
     ax.legend(fontsize=7, loc="upper left")
     paths.append(_save(fig, out / "fig6_8_regret_trace.png"))
     return paths
+
+
+def plot_rate_tradeoff(rho_dirs: list[Path], out: Path, sweep: Path | None = None, level: float = 0.95) -> Path:
+    """Normalised return against effective control rate: the adaptive and variable rows of
+    each rho sweep (one curve per sweep dir, e.g. V_c of Eq. 5.1 vs the paired regret) and,
+    from a chunk-only sweep, the best learner at each H (fixed chunks: rate = 1/(H dt))."""
+    import csv
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.6))
+    if sweep is not None:
+        rows = list(csv.DictReader(open(Path(sweep) / "results.csv")))
+        best: dict[int, dict] = {}
+        for r in rows:
+            if r.get("normalized_mean") in (None, "") or r["learner"] == "repeat":
+                continue
+            H = int(r["H"])
+            if H not in best or float(r["normalized_mean"]) > float(best[H]["normalized_mean"]):
+                best[H] = r
+        Hs = sorted(best)
+        ax.errorbar([float(best[H]["control_hz"]) for H in Hs], [float(best[H]["normalized_mean"]) for H in Hs],
+                    yerr=[float(best[H]["normalized_stderr"]) for H in Hs], marker="s", color="purple",
+                    capsize=2, label="fixed chunks, best learner per H")
+    markers = iter("o^vDP*X")
+    for d in rho_dirs:
+        data = json.loads((Path(d) / "rho_sweep.json").read_text())
+        m = next(markers)
+        for kind, color in (("adaptive", "C2"), ("variable", "C1")):
+            sel = sorted((r for r in data["rows"] if r["executor"] == kind), key=lambda r: r["control_hz"])
+            if sel:
+                ax.errorbar([r["control_hz"] for r in sel], [r["normalized_mean"] for r in sel],
+                            yerr=[r["normalized_stderr"] for r in sel], marker=m, color=color, capsize=2,
+                            alpha=0.85, ls="-" if m == "o" else "--", label=f"{kind}: {Path(d).name}")
+    ax.axhline(level, color="k", ls=":", lw=0.8)
+    ax.set_xscale("log")
+    ax.set(xlabel="effective control frequency (Hz, log)", ylabel="normalised return",
+           title="return against control rate")
+    ax.legend(fontsize=7)
+    return _save(fig, Path(out))

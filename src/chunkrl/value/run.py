@@ -141,6 +141,21 @@ def _regret_trace(env, expert, policy, vc, rho, scale, seed, pooled_episodes: in
     return out
 
 
+def lowest_rate_lines(rows: list[dict], level: float = 0.95) -> list[str]:
+    """Per executor, the lowest effective control rate among the rows at normalised return >= level."""
+    lines = []
+    for kind in dict.fromkeys(r["executor"] for r in rows):
+        ok = [r for r in rows if r["executor"] == kind and r.get("normalized_mean", -np.inf) >= level]
+        if ok:
+            best = min(ok, key=lambda r: r["control_hz"])
+            at = "" if best["rho"] is None else f" (rho {best['rho']:g})"
+            lines.append(f"- {kind}: lowest control rate at normalised >= {level:g}: {best['control_hz']:.2f} Hz{at}, "
+                         f"{best['normalized_mean']:.3f} +- {best['normalized_stderr']:.3f}")
+        else:
+            lines.append(f"- {kind}: no row reaches normalised {level:g}")
+    return lines
+
+
 def write_rho_table(out: Path) -> Path:
     data = json.loads((Path(out) / "rho_sweep.json").read_text())
     fmt = lambda v, p=3: "-" if v is None else f"{v:.{p}f}"
@@ -150,6 +165,7 @@ def write_rho_table(out: Path) -> Path:
         rho = "-" if r["rho"] is None else f"{r['rho']:g}"
         lines.append(f"| {r['executor']} | {rho} | {fmt(r.get('normalized_mean'))} +- {fmt(r.get('normalized_stderr'))} | "
                      f"{fmt(r['mean'], 1)} +- {fmt(r['stderr'], 1)} | {fmt(r['chunk_usage'], 2)} | {fmt(r['control_hz'], 2)} |")
+    lines += ["", *lowest_rate_lines(data["rows"])]
     path = Path(out) / "rho_sweep.md"
     atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
     return path
