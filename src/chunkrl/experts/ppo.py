@@ -55,6 +55,9 @@ class PPOExpertConfig:
     """...and when the mean number of stones reached per training episode is at least this.
     Return alone is met by standing still (tall bonus 2 x 1000 steps): our first humanoid run
     climbed to level 5 in 3.7M steps while reaching 0 stones."""
+    update_threads: int = 1
+    """torch threads during the PPO update (collection always uses 1). Humanoid 5 x 256 nets,
+    minibatch 1024: 34.2 ms per step on one thread, 20.8 ms on two (this machine, idle)."""
     clip_range: float = 0.2
     ent_coef: float = 0.0
     vf_coef: float = 0.5
@@ -93,7 +96,8 @@ PRESETS: dict[str, PPOExpertConfig] = {
         # x0.99 per 40k steps, as ALLSTEPS.
         lr_decay_per_update=0.99 ** (16 * 512 / 40_000), lr_min=3e-5,
         adam_eps=1e-5, max_grad_norm=2.0, ent_coef=0.0, vf_coef=1.0,
-        log_std_init=-1.5, curriculum=True, stall_steps=120, checkpoint_every=100_000, eval_episodes=20),
+        log_std_init=-1.5, curriculum=True, stall_steps=120, checkpoint_every=100_000, eval_episodes=20,
+        update_threads=2),
     "pointmass": PPOExpertConfig(
         task="pointmass", hidden=(256, 256, 256), total_timesteps=2_000_000, n_envs=8, n_steps=1024,
         batch_size=512, gamma=0.995, gae_lambda=0.95, learning_rate=3e-4, lr_decay=True, log_std_init=-1.0),
@@ -144,21 +148,37 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
         def __init__(self):
             super().__init__()
             self._last_ckpt = 0
+            self._t_rollout = self._t_update = None
+            self._update_s = None
 
         def _on_training_start(self):
             self._last_ckpt = self.num_timesteps
+
+        def _on_rollout_start(self) -> None:
+            now = time.perf_counter()
+            if self._t_update is not None:
+                self._update_s = now - self._t_update  # the PPO update that just ran
+            self._t_rollout = now
+            if cfg.update_threads > 1:
+                torch.set_num_threads(1)  # collection: the physics pool has the cores
 
         def _on_step(self) -> bool:
             return True
 
         def _on_rollout_end(self) -> None:
+            now = time.perf_counter()
             buf = self.model.ep_info_buffer
             rec = {
                 "timesteps": int(self.num_timesteps),
                 "ep_rew_mean": float(np.mean([e["r"] for e in buf])) if buf else None,
                 "ep_len_mean": float(np.mean([e["l"] for e in buf])) if buf else None,
                 "wall_s": time.time() - start_time,
+                "rollout_s": now - self._t_rollout if self._t_rollout is not None else None,
+                "previous_update_s": self._update_s,
             }
+            self._t_update = now
+            if cfg.update_threads > 1:
+                torch.set_num_threads(cfg.update_threads)  # the update: both cores to torch
             with open(out / "train_log.jsonl", "a") as f:
                 f.write(json.dumps(rec) + "\n")
             if self.num_timesteps - self._last_ckpt >= cfg.checkpoint_every:
