@@ -41,10 +41,10 @@ def step_outputs(task: StonesTask, datas, actions: np.ndarray):
     # MuJoCo resets a diverging simulation by itself (warning BADQACC) and carries on from
     # qpos0, so a NaN check alone misses it: the counter (cleared by mj_resetData) is checked too.
     bad_qacc = mujoco.mjtWarning.mjWARN_BADQACC
-    finite = np.array([d.warning[bad_qacc].number == 0 and np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()
-                       for d in datas])
     with np.errstate(invalid="ignore", over="ignore"):
         ph = task.read(datas)
+        finite = (np.array([d.warning[bad_qacc].number == 0 for d in datas])
+                  & np.isfinite(ph.qpos).all(axis=1) & np.isfinite(ph.qvel).all(axis=1))
         reward, terms, fell, truncated = task.reward(ph, actions)
         obs = task.observe(ph)
     if not finite.all():  # a non-finite state ends the episode (allsteps.md)

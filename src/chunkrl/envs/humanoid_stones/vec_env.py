@@ -40,7 +40,7 @@ class HumanoidStonesVecEnv(VecEnv):
         self.render_mode = None
         super().__init__(num_envs, spaces.observation_space, spaces.action_space)
         self._groups = [self.datas[i::threads] for i in range(threads)]
-        self._pool = ThreadPoolExecutor(threads) if threads > 1 else None
+        self._pool = ThreadPoolExecutor(threads - 1) if threads > 1 else None
         self._actions = np.zeros((num_envs, self.model.nu))
         self._next_seed = [seed + i * 1_000_003 for i in range(num_envs)]
         self._rngs: list[np.random.Generator | None] = [None] * num_envs
@@ -68,7 +68,12 @@ class HumanoidStonesVecEnv(VecEnv):
         if self._pool is None:
             _physics(self.model, self.datas)
         else:
-            list(self._pool.map(lambda g: _physics(self.model, g), self._groups))
+            # The calling thread steps the first group itself instead of idling on the pool
+            # (16 envs, idle machine: ratio 0.57 -> see benchmarks/humanoid_vec_env.py).
+            pending = [self._pool.submit(_physics, self.model, g) for g in self._groups[1:]]
+            _physics(self.model, self._groups[0])
+            for f in pending:
+                f.result()
         self.physics_seconds += time.perf_counter() - t0  # read by benchmarks/humanoid_vec_env.py
         self.task.steps += 1
         obs, reward, terms, fell, truncated, finite, _ = step_outputs(self.task, self.datas, self._actions)
