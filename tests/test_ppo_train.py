@@ -80,3 +80,26 @@ def test_humanoid_preset_carries_the_allsteps_ppo_settings():
     assert (cfg.adam_eps, cfg.max_grad_norm, cfg.ent_coef, cfg.vf_coef) == (1e-5, 2.0, 0.0, 1.0)
     assert (cfg.log_std_init, cfg.gamma, cfg.gae_lambda, cfg.batch_size, cfg.n_epochs) == (-1.5, 0.99, 0.95, 1024, 10)
     assert cfg.hidden == (256,) * 5 and cfg.lr_min == 3e-5 and cfg.learning_rate == 3e-4
+
+
+def test_thread_chooser_times_both_settings_and_keeps_the_faster():
+    from chunkrl.experts.ppo import ThreadChooser
+
+    tc = ThreadChooser(2, explore_every=5)
+    speed = {1: 3.0, 2: 1.0}  # idle machine: two threads faster
+    picks = []
+    for _ in range(12):
+        k = tc.choose()
+        picks.append(k)
+        tc.record(speed[k])
+    assert set(picks[:2]) == {1, 2} and picks[2:4] == [2, 2]
+    assert picks.count(1) <= 4  # re-timed now and then, otherwise 2
+    speed = {1: 3.0, 2: 20.0}  # another process holds a core: two threads 7x slower
+    picks = []
+    for _ in range(10):
+        k = tc.choose()
+        picks.append(k)
+        tc.record(speed[k])
+    assert picks[0] == 2 and picks[1] == 1  # one slow update, then back to one thread
+    assert picks[2:].count(1) >= 6  # only the every-5th re-timing goes back to two
+    assert ThreadChooser(1).choose() == 1

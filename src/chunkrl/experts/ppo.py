@@ -139,6 +139,37 @@ def _atomic_save(model, path: Path) -> None:
     os.replace(tmp, path)
 
 
+class ThreadChooser:
+    """Torch threads for each PPO update: ``n`` or 1, whichever ran faster lately.
+
+    Two threads halve the humanoid update on an idle machine (34.2 -> 20.8 ms per
+    minibatch) but make it ~7x *slower* (240 ms) while another process holds a core:
+    OpenMP's spinning barriers then wait on a descheduled thread (OMP_WAIT_POLICY=PASSIVE
+    avoids that but costs 42.7 ms idle). So both settings are timed as training runs: the
+    faster one is used, and the other is re-tried every ``explore_every`` updates."""
+
+    def __init__(self, n: int, explore_every: int = 20, ema: float = 0.5):
+        self.options = sorted({1, max(1, int(n))})
+        self.seconds = {k: None for k in self.options}
+        self.explore_every, self.ema = explore_every, ema
+        self.count, self.current = 0, self.options[-1]
+
+    def record(self, seconds: float) -> None:
+        old = self.seconds[self.current]
+        self.seconds[self.current] = seconds if old is None else self.ema * seconds + (1 - self.ema) * old
+
+    def choose(self) -> int:
+        self.count += 1
+        untried = [k for k in self.options if self.seconds[k] is None]
+        if untried:
+            self.current = untried[0]
+        elif len(self.options) > 1 and self.count % self.explore_every == 0:
+            self.current = min(self.options, key=lambda k: -self.seconds[k])  # re-time the slower one
+        else:
+            self.current = min(self.options, key=lambda k: self.seconds[k])
+        return self.current
+
+
 def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -150,6 +181,7 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
             self._last_ckpt = 0
             self._t_rollout = self._t_update = None
             self._update_s = None
+            self._threads = ThreadChooser(cfg.update_threads)
 
         def _on_training_start(self):
             self._last_ckpt = self.num_timesteps
@@ -158,6 +190,7 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
             now = time.perf_counter()
             if self._t_update is not None:
                 self._update_s = now - self._t_update  # the PPO update that just ran
+                self._threads.record(self._update_s)
             self._t_rollout = now
             if cfg.update_threads > 1:
                 torch.set_num_threads(1)  # collection: the physics pool has the cores
@@ -176,9 +209,9 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
                 "rollout_s": now - self._t_rollout if self._t_rollout is not None else None,
                 "previous_update_s": self._update_s,
             }
+            rec["update_threads"] = self._threads.choose()
             self._t_update = now
-            if cfg.update_threads > 1:
-                torch.set_num_threads(cfg.update_threads)  # the update: both cores to torch
+            torch.set_num_threads(rec["update_threads"])
             with open(out / "train_log.jsonl", "a") as f:
                 f.write(json.dumps(rec) + "\n")
             if self.num_timesteps - self._last_ckpt >= cfg.checkpoint_every:
