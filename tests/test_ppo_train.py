@@ -103,3 +103,27 @@ def test_thread_chooser_times_both_settings_and_keeps_the_faster():
     assert picks[0] == 2 and picks[1] == 1  # one slow update, then back to one thread
     assert picks[2:].count(1) >= 6  # only the every-5th re-timing goes back to two
     assert ThreadChooser(1).choose() == 1
+
+
+def test_reward_normalised_expert_gives_v_o_in_return_units(tmp_path):
+    # The critic learns V / scale; load_expert must hand Eq. 5.1 the value in return units.
+    from dataclasses import replace
+
+    import numpy as np
+
+    from chunkrl.envs import make_env
+    from chunkrl.experts.expert import load_expert, load_sb3
+    from chunkrl.experts.ppo import preset, train_expert
+
+    cfg = replace(preset("pendulum"), hidden=(16, 16), total_timesteps=2048, n_steps=256, checkpoint_every=1024,
+                  eval_episodes=1, normalize_reward=True)
+    train_expert(cfg, tmp_path / "e", progress=False)
+    scale = json.loads((tmp_path / "e" / "value_scale.json").read_text())["value_scale"]
+    assert (tmp_path / "e" / "vecnormalize.pkl").is_file() and scale > 1.0  # Pendulum returns are O(100)
+    env = make_env("pendulum")
+    obs = np.stack([env.reset(seed=s)[0] for s in range(4)]).astype(np.float32)
+    raw = load_sb3(tmp_path / "e" / "model.zip", env).value(obs)
+    np.testing.assert_allclose(load_expert(tmp_path / "e", env).value(obs), scale * raw, rtol=1e-5)
+    # and the run resumes with its return statistics
+    train_expert(replace(cfg, total_timesteps=3072), tmp_path / "e", resume=True, progress=False, total_timesteps=3072)
+    assert json.loads((tmp_path / "e" / "value_scale.json").read_text())["value_scale"] != scale

@@ -32,6 +32,8 @@ def cmd_train_expert(args) -> int:
     cfg = preset(args.task)
     if args.seed is not None:
         cfg = replace(cfg, seed=args.seed)
+    if args.normalize_reward:
+        cfg = replace(cfg, normalize_reward=True)
     ref = train_expert(cfg, Path(args.out), resume=args.resume, progress=not args.no_progress,
                        total_timesteps=args.timesteps)
     e = ref["expert"]
@@ -245,6 +247,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
     t.add_argument("--timesteps", type=_positive_int, help="total environment steps (default: the task preset)")
     t.add_argument("--seed", type=int, help="seed (default 0)")
+    t.add_argument("--normalize-reward", action="store_true",
+                   help="train on rewards scaled by the running return std (V_o is scaled back on load)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_train_expert)
 

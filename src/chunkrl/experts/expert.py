@@ -280,6 +280,14 @@ def load_expert(path: str | Path, env: gym.Env | None = None) -> Expert:
         if not zip_path.is_file():
             raise ChunkRLError(f"{path} holds no model.zip: not an expert directory")
         expert = load_sb3(zip_path, env)
+        scale_file = path / "value_scale.json"
+        if expert.has_value and scale_file.is_file():
+            # Trained with reward normalisation: the critic predicts V / scale.
+            import json
+
+            scale = float(json.loads(scale_file.read_text())["value_scale"])
+            raw = expert.value
+            expert = expert.with_value(lambda obs: scale * np.asarray(raw(obs)), expert.gamma)
         fitted = path / "value.safetensors"
         if not expert.has_value and fitted.is_file():
             from chunkrl.experts.value_fit import load_value

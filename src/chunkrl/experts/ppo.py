@@ -55,6 +55,10 @@ class PPOExpertConfig:
     """...and when the mean number of stones reached per training episode is at least this.
     Return alone is met by standing still (tall bonus 2 x 1000 steps): our first humanoid run
     climbed to level 5 in 3.7M steps while reaching 0 stones."""
+    normalize_reward: bool = False
+    """Train on rewards divided by the running std of the discounted return (SB3 VecNormalize,
+    no observation normalisation). The critic then learns V / scale; ``value_scale.json`` holds
+    the final scale and load_expert multiplies V_o back to return units (Eq. 5.1 needs them)."""
     update_threads: int = 1
     """torch threads during the PPO update (collection always uses 1). Humanoid 5 x 256 nets,
     minibatch 1024: 34.2 ms per step on one thread, 20.8 ms on two (this machine, idle)."""
@@ -137,6 +141,21 @@ def _atomic_save(model, path: Path) -> None:
     tmp = path.with_name(path.stem + ".tmp.zip")
     model.save(tmp)
     os.replace(tmp, path)
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    if isinstance(model.get_env(), VecNormalize):  # its statistics belong to the checkpoint
+        _save_normalizer(model.get_env(), path.parent)
+
+
+def _save_normalizer(venv, out: Path) -> None:
+    """vecnormalize.pkl (to resume) and value_scale.json (V_o = critic x scale)."""
+    from chunkrl.nets import atomic_write_json
+
+    tmp = out / "vecnormalize.tmp.pkl"
+    venv.save(str(tmp))
+    os.replace(tmp, out / "vecnormalize.pkl")
+    scale = float(np.sqrt(venv.ret_rms.var + venv.epsilon))
+    atomic_write_json(out / "value_scale.json", {"value_scale": scale, "why": "critic trained on rewards / scale"})
 
 
 class ThreadChooser:
@@ -320,6 +339,14 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
         level = int(json.loads((out / "curriculum.json").read_text())["level"])
     venv = make_vec(cfg, level)
     ckpt = out / "model.zip"
+    norm_path = out / "vecnormalize.pkl"
+    if cfg.normalize_reward:
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        if resuming and norm_path.is_file():
+            venv = VecNormalize.load(str(norm_path), venv)  # the return statistics go on
+        else:
+            venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=cfg.gamma)
     if resuming and ckpt.is_file():
         try:
             model = PPO.load(ckpt, env=venv, device="cpu")
@@ -353,6 +380,8 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
         model.learn(remaining, callback=callbacks, reset_num_timesteps=False, progress_bar=progress)
         _atomic_save(model, ckpt)
     wall = time.time() - t0
+    if cfg.normalize_reward:
+        _save_normalizer(model.get_env(), out)
     export_networks(model, out, cfg)
     ref = write_reference(out, cfg.task, cfg.eval_episodes)
     ref["train"] = {"timesteps": int(model.num_timesteps), "wall_s_this_segment": wall,
