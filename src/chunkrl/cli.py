@@ -51,7 +51,7 @@ def cmd_evaluate(args) -> int:
     env = make_env(args.task, env_id=args.env_id)
     executor, desc = build_executor(args, env)
     result = run_episodes(env, executor, args.episodes, args.seed)
-    reference = _reference_or_none(args.task)
+    reference = _reference_or_none(args.task, desc.get("expert"))
     summary = result.summary(reference)
     path = write_eval(Path(args.out), summary, {"task": args.task, "env_id": args.env_id, "seed": args.seed, **desc})
     norm = f", normalised {summary['normalized_mean']:.3f} +- {summary['normalized_stderr']:.3f}" if "normalized_mean" in summary else ""
@@ -71,10 +71,15 @@ def _distill_config(args, H: int, learner: str):
     return DistillConfig(**fields)
 
 
-def _reference_or_none(task):
-    """The shipped reference.json for normalisation; None (no normalised fields) if there is none."""
+def _reference_or_none(task, expert_path: Path | None = None):
+    """reference.json for normalisation: the given expert directory's own (an expert trained with
+    train-expert has one), else the task's shipped one; None (no normalised fields) if neither."""
+    import json
+
     from chunkrl.shipped import shipped_reference
 
+    if expert_path is not None and (Path(expert_path) / "reference.json").is_file():
+        return json.loads((Path(expert_path) / "reference.json").read_text())
     if not task:
         return None
     try:
@@ -96,7 +101,7 @@ def cmd_distill(args) -> int:
                             f"loss {r['loss']:.4f} eval {r['eval_mean']:9.2f} +- {r['eval_stderr']:6.2f} "
                             f"(expert {r['expert_mean']:.2f} +- {r['expert_stderr']:.2f})", flush=True))
     res = run_distill(cfg, Path(args.out), args.task, args.env_id, expert_path, args.final_episodes,
-                      progress=None if args.quiet else show, reference=_reference_or_none(args.task))
+                      progress=None if args.quiet else show, reference=_reference_or_none(args.task, expert_path))
     norm = f" normalised {res['normalized_mean']:.3f} +- {res['normalized_stderr']:.3f}" if "normalized_mean" in res else ""
     print(f"H={cfg.H} {cfg.learner}: return {res['mean']:.2f} +- {res['stderr']:.2f} over {res['episodes']} episodes"
           f"{norm}; expert {res['expert_same_seeds']['mean']:.2f} +- {res['expert_same_seeds']['stderr']:.2f}; "

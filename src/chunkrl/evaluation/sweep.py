@@ -26,7 +26,7 @@ def run_sweep(args) -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     expert_path = expert_path_for(args, None)
-    reference = _reference_or_none(args.task)
+    reference = _reference_or_none(args.task, expert_path)
     jobs = [(H, learner, True) for H in args.H for learner in args.learners]
     if args.bootstrap_ablation_H:
         jobs.append((args.bootstrap_ablation_H, "rbcss", False))

@@ -46,7 +46,7 @@ def build_executor(args, env: gym.Env) -> tuple[Executor, dict]:
     if chunk_dir is None:  # a single-step expert
         path = expert_path_for(args, None) if args.policy is None else Path(args.policy)
         expert = load_expert(path, env)
-        desc = {"policy": str(path)}
+        desc = {"policy": str(path), "expert": str(path)}
         if args.executor == "single":
             return SingleStepExecutor(expert.act), {**desc, "executor": "single"}
         if args.executor == "repeat":
@@ -59,6 +59,10 @@ def build_executor(args, env: gym.Env) -> tuple[Executor, dict]:
         raise ChunkRLError(f"chunk policy {chunk_dir} has obs/act dims ({policy.obs_dim}, {policy.act_dim}); "
                            f"the env has {env.observation_space.shape}, {env.action_space.shape}")
     desc = {"policy": str(chunk_dir), "H": policy.H}
+    try:
+        desc["expert"] = str(expert_path_for(args, chunk_dir))  # its reference.json normalises returns
+    except ChunkRLError:
+        pass
     if args.H is not None and args.H != policy.H and args.executor in ("fixed",):
         raise ChunkRLError(f"--H {args.H} differs from the chunk policy's H = {policy.H}")
     if args.executor == "fixed":

@@ -72,8 +72,9 @@ def run_rho_sweep(args) -> list[Path]:
     env = make_env(args.task, env_id=args.env_id)
     policy = ChunkPolicy.load(Path(args.policy))
     vc = ChunkedValue.load(Path(args.value))
-    expert = with_fitted_v_o(load_expert(expert_path_for(args, Path(args.policy)), env), Path(args.value))
-    reference = _reference_or_none(args.task)
+    expert_path = expert_path_for(args, Path(args.policy))
+    expert = with_fitted_v_o(load_expert(expert_path, env), Path(args.value))
+    reference = _reference_or_none(args.task, expert_path)
     seed = args.seed
     rows = []
     base = {"fixed": FixedChunkExecutor(policy.predict_chunk), "expert": SingleStepExecutor(expert.act)}
