@@ -74,12 +74,10 @@ def _distill_config(args, H: int, learner: str):
 def _reference_or_none(task, expert_path: Path | None = None):
     """reference.json for normalisation: the given expert directory's own (an expert trained with
     train-expert has one), else the task's shipped one; None (no normalised fields) if neither."""
-    import json
+    from chunkrl.shipped import read_reference, shipped_reference
 
-    from chunkrl.shipped import shipped_reference
-
-    if expert_path is not None and (Path(expert_path) / "reference.json").is_file():
-        return json.loads((Path(expert_path) / "reference.json").read_text())
+    if expert_path is not None and (ref := read_reference(expert_path)) is not None:
+        return ref
     if not task:
         return None
     try:

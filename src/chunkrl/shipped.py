@@ -16,10 +16,16 @@ def shipped_expert_dir(task: str) -> Path:
     return path
 
 
-def shipped_reference(task: str) -> dict:
+def read_reference(expert_dir: Path) -> dict | None:
+    """An expert directory's reference.json (expert and reference-policy returns), or None."""
     import json
 
-    path = shipped_expert_dir(task) / "reference.json"
-    if not path.is_file():
+    path = Path(expert_dir) / "reference.json"
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def shipped_reference(task: str) -> dict:
+    ref = read_reference(shipped_expert_dir(task))
+    if ref is None:
         raise ChunkRLError(f"shipped expert for {task!r} has no reference.json")
-    return json.loads(path.read_text())
+    return ref

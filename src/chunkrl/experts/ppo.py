@@ -183,9 +183,9 @@ class ThreadChooser:
         if untried:
             self.current = untried[0]
         elif len(self.options) > 1 and self.count % self.explore_every == 0:
-            self.current = min(self.options, key=lambda k: -self.seconds[k])  # re-time the slower one
+            self.current = max(self.options, key=self.seconds.get)  # re-time the slower one
         else:
-            self.current = min(self.options, key=lambda k: self.seconds[k])
+            self.current = min(self.options, key=self.seconds.get)
         return self.current
 
 

@@ -111,26 +111,20 @@ def _regret_trace(env, expert, policy, vc, rho, scale, seed, pooled_episodes: in
     episodes, how regret relates to the elevation (PointMass: the disturbance grows as 1/h,
     so regret should rise near the ground). One episode holds ~50-150 decisions, too few
     for a stable rank correlation, hence the pool."""
-    ex = AdaptiveExecutor(expert.act, expert.value, policy.predict_chunk, vc.as_v_c(expert.value), rho, scale)
-    elev = []
-
-    def on_step(i, obs, r, info):
-        elev.append(info.get("elevation"))
-
-    run_episodes(env, ex, 1, seed, on_step=on_step)
-    out = {"rho": rho, "decisions": ex.stats.decisions, "elevation": elev}
-    if not elev or elev[0] is None:
-        return out
-    # Pool: regret at every decision state of adaptive roll-outs, with the elevation of that
-    # state (the decision at step t is taken in the state reached after step t - 1).
-    h_all, r_all = [], []
+    # Episode 0 of the pool is the traced one: regret at every decision state with the elevation
+    # of that state (the decision at step t is taken in the state reached after step t - 1).
+    out, h_all, r_all = {"rho": rho}, [], []
     for ep in range(pooled_episodes):
         ex = AdaptiveExecutor(expert.act, expert.value, policy.predict_chunk, vc.as_v_c(expert.value), rho, scale)
-        e = []
-        run_episodes(env, ex, 1, seed + ep, on_step=lambda i, obs, r, info: e.append(info["elevation"]))
+        elev = []
+        run_episodes(env, ex, 1, seed + ep, on_step=lambda i, obs, r, info: elev.append(info.get("elevation")))
+        if ep == 0:
+            out.update({"decisions": ex.stats.decisions, "elevation": elev})
+        if not elev or elev[0] is None:
+            return out  # no elevation in this task's info: the trace alone
         for d in ex.stats.decisions:
             if d["t"] >= 1:
-                h_all.append(e[d["t"] - 1])
+                h_all.append(elev[d["t"] - 1])
                 r_all.append(d["regret"])
     h, r = np.array(h_all), np.array(r_all)
     rank = lambda x: np.argsort(np.argsort(x))
