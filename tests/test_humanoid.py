@@ -230,3 +230,77 @@ def test_vec_env_returns_the_new_episodes_first_observation_after_a_done():
         fresh, _ = HumanoidStonesEnv(curriculum_level=2).reset(seed=int(5 + i * 1_000_003 + 1))
         np.testing.assert_array_equal(obs[i], fresh)
         assert info[i]["terminal_observation"].shape == (60,)
+
+
+def _contacts_from_mjdata(model, data, target):
+    """Foot-stone contacts read straight from MjData.contact (the reference for the sensors)."""
+    name = lambda g: mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
+    touch, touch_target = [False, False], False
+    for c in data.contact[: data.ncon]:
+        for a, b in ((c.geom1, c.geom2), (c.geom2, c.geom1)):
+            foot, stone = name(a), name(b)
+            if "_foot_" in foot and stone.startswith("stone"):
+                touch[0 if foot.startswith("right") else 1] = True
+                touch_target |= int(stone[5:]) == target
+    return touch, touch_target
+
+
+def test_sensor_readings_match_the_simulators_own_arrays():
+    env = HumanoidStonesEnv(curriculum_level=0)
+    env.reset(seed=0)
+    top = env.stone_tops[1]
+    env.data.qpos[0:2], env.data.qpos[2] = top[:2], 1.33 + top[2]  # land on the target stone
+    mujoco.mj_forward(env.model, env.data)
+    body = lambda n: mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_BODY, n)
+    seen_touch = seen_target = 0
+    for _ in range(40):
+        target = env.target
+        _, _, term, _, _ = env.step(np.zeros(21))
+        ph, d = env.task.read(env.physics), env.data
+        np.testing.assert_allclose(ph.root_pos[0], d.xpos[body("chest")], atol=1e-12)
+        np.testing.assert_allclose(ph.root_quat[0], d.xquat[body("chest")], atol=1e-12)
+        np.testing.assert_allclose(ph.feet_pos[0], d.xpos[[body("right_foot"), body("left_foot")]], atol=1e-12)
+        np.testing.assert_array_equal(ph.qpos[0], d.qpos)
+        if env.target == target:  # the target did not just advance (contacts are read against it)
+            touch, touch_target = _contacts_from_mjdata(env.model, d, target)
+            assert ph.touch[0].tolist() == touch and bool(ph.touch_target[0]) == touch_target
+            seen_touch += any(touch)
+            seen_target += touch_target
+        if term:
+            break
+    assert seen_touch > 5 and seen_target > 0  # the comparison saw contacts, not only their absence
+
+
+def test_rollout_stepping_follows_continuous_mj_step():
+    env = HumanoidStonesEnv(curriculum_level=3)
+    env.reset(seed=1)
+    ref = mujoco.MjData(env.model)
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    buf = np.empty(mujoco.mj_stateSize(env.model, spec))
+    mujoco.mj_getState(env.model, env.data, buf, spec)
+    mujoco.mj_setState(env.model, ref, buf, spec)
+    rng = np.random.default_rng(0)
+    for t in range(200):
+        a = rng.uniform(-0.3, 0.3, 21)
+        _, _, term, _, _ = env.step(a)
+        ref.ctrl[:] = a
+        for _ in range(4):
+            mujoco.mj_step(env.model, ref)
+        # Only the solver's initial guess differs (physics.py); measured 1e-13 over this episode.
+        np.testing.assert_allclose(env.data.qpos, ref.qpos, atol=1e-8)
+        if term:
+            break
+    assert t > 10
+
+
+def test_a_diverging_simulation_ends_the_episode():
+    env = HumanoidStonesEnv(curriculum_level=0)
+    env.reset(seed=2)
+    env.data.qvel[:] = 1e9  # MuJoCo's BADQACC: it resets the simulation by itself
+    obs, r, term, trunc, info = env.step(np.zeros(21))
+    assert term and not trunc and info.get("nonfinite") and r == -1.0 and np.all(obs == 0.0)
+    venv = HumanoidStonesVecEnv(2, seed=0, threads=2)
+    venv.reset()
+    venv.physics.state[1, 1 + venv.model.nq:] = 1e9  # env 1 diverges, env 0 carries on
+    _, _, done, _ = venv.step(np.zeros((2, 21)))
+    assert done.tolist() == [False, True]

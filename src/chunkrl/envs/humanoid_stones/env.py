@@ -29,22 +29,22 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from chunkrl.envs.humanoid_stones.physics import SUBSTEPS, BatchPhysics, load_model
 from chunkrl.envs.humanoid_stones.stones import MAX_LEVEL
-from chunkrl.envs.humanoid_stones.task import (CONTROL_HZ, DT, FALL_PENALTY, OBS_DIM, OBS_ROBOT, SUBSTEPS, TERMS,
-                                               StonesTask)
+from chunkrl.envs.humanoid_stones.task import CONTROL_HZ, DT, FALL_PENALTY, OBS_DIM, OBS_ROBOT, TERMS, StonesTask
 
 XML = Path(__file__).with_name("humanoid.xml")
+__all__ = ["XML", "SUBSTEPS", "HumanoidStonesEnv", "load_model", "step_outputs"]
 
 
-def step_outputs(task: StonesTask, datas, actions: np.ndarray):
+def step_outputs(task: StonesTask, physics: BatchPhysics, actions: np.ndarray):
     """Shared by the single and the batched env: read physics, reward, observe, flag non-finite."""
     # MuJoCo resets a diverging simulation by itself (warning BADQACC) and carries on from
-    # qpos0, so a NaN check alone misses it: the counter (cleared by mj_resetData) is checked too.
-    bad_qacc = mujoco.mjtWarning.mjWARN_BADQACC
+    # qpos0, so a NaN check alone misses it: ``physics.complete`` (the clock advanced by all
+    # substeps) catches it.
     with np.errstate(invalid="ignore", over="ignore"):
-        ph = task.read(datas)
-        finite = (np.array([d.warning[bad_qacc].number == 0 for d in datas])
-                  & np.isfinite(ph.qpos).all(axis=1) & np.isfinite(ph.qvel).all(axis=1))
+        ph = task.read(physics)
+        finite = physics.complete & np.isfinite(ph.qpos).all(axis=1) & np.isfinite(ph.qvel).all(axis=1)
         reward, terms, fell, truncated = task.reward(ph, actions)
         obs = task.observe(ph)
     if not finite.all():  # a non-finite state ends the episode (allsteps.md)
@@ -65,8 +65,10 @@ class HumanoidStonesEnv(gym.Env):
 
     def __init__(self, curriculum_level: int = MAX_LEVEL, render_mode: str | None = None,
                  model: mujoco.MjModel | None = None):
-        self.model = model if model is not None else mujoco.MjModel.from_xml_path(str(XML))
+        self.model = model if model is not None else load_model(XML)
         self.data = mujoco.MjData(self.model)
+        """The simulation after the last step (stepped by ``physics``; edits before a step are used)."""
+        self.physics = BatchPhysics(self.model, 1, threads=1)
         self.render_mode = render_mode
         self.task = StonesTask(self.model, 1, curriculum_level)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(self.model.nu,), dtype=np.float32)
@@ -103,7 +105,8 @@ class HumanoidStonesEnv(gym.Env):
         return self.data.xpos[self.task.root]
 
     def height_above_lowest_foot(self) -> float:
-        return float(self.task.height(self.task.read([self.data]))[0])
+        self.physics.load(0, self.data, warmstart=False)
+        return float(self.task.height(self.task.read(self.physics))[0])
 
     # ---- gymnasium API -----------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -111,18 +114,18 @@ class HumanoidStonesEnv(gym.Env):
         if options and "curriculum_level" in options:
             self.curriculum_level = int(options["curriculum_level"])
         self.task.reset_one(0, self.data, self.np_random)
-        obs = self.task.observe(self.task.read([self.data]))[0]
+        self.physics.load(0, self.data)
+        obs = self.task.observe(self.task.read(self.physics))[0]
         return obs, {"curriculum_level": self.curriculum_level}
 
     def step(self, action):
         a = np.clip(np.asarray(action, dtype=np.float64).reshape(self.model.nu), -1.0, 1.0)
         if not np.all(np.isfinite(a)):
             raise ValueError("humanoid got a non-finite action")
-        self.data.ctrl[:] = a
-        for _ in range(SUBSTEPS):
-            mujoco.mj_step(self.model, self.data)
+        self.physics.load(0, self.data, warmstart=False)  # picks up edits of self.data since the last step
+        self.physics.step(a[None], data=self.data)
         self.task.steps[0] += 1
-        obs, reward, terms, fell, truncated, finite, _ = step_outputs(self.task, [self.data], a[None])
+        obs, reward, terms, fell, truncated, finite, _ = step_outputs(self.task, self.physics, a[None])
         info = {"reward_terms": {k: float(terms[k][0]) for k in TERMS}, "stones_reached": self.target - 1,
                 "fell": bool(fell[0]), "curriculum_level": self.curriculum_level}
         if not finite[0]:
@@ -134,11 +137,14 @@ class HumanoidStonesEnv(gym.Env):
         spec = mujoco.mjtState.mjSTATE_INTEGRATION
         buf = np.empty(mujoco.mj_stateSize(self.model, spec))
         mujoco.mj_getState(self.model, self.data, buf, spec)
-        return {"physics": buf, "task": self.task.get_row(0), "rng": self.np_random.bit_generator.state}
+        return {"physics": buf, "warmstart": self.physics.warmstart[0].copy(), "task": self.task.get_row(0),
+                "rng": self.np_random.bit_generator.state}
 
     def set_state(self, s: dict[str, Any]) -> None:
         mujoco.mj_setState(self.model, self.data, np.asarray(s["physics"]), mujoco.mjtState.mjSTATE_INTEGRATION)
         mujoco.mj_forward(self.model, self.data)
+        self.physics.load(0, self.data)
+        self.physics.warmstart[0] = s["warmstart"]  # the carried-over solver guess (physics.py)
         self.task.set_row(0, s["task"])
         self.np_random.bit_generator.state = s["rng"]
 

@@ -1,10 +1,10 @@
 """The stepping-stone task's state, observation and reward, vectorised over N humanoids.
 
 One implementation serves the single env (N = 1) and the batched vector env (N envs),
-so both compute exactly the same numbers. Per step it reads each MjData once into
-stacked arrays (:class:`Physics`), then does all the maths as array operations: the
-per-env Python version spent ~0.3 ms per control step outside MuJoCo, against ~0.06 ms
-of physics (profiled, 16 envs, random actions).
+so both compute exactly the same numbers. Per step it takes the state and sensor arrays
+of :class:`~chunkrl.envs.humanoid_stones.physics.BatchPhysics` (:class:`Physics`) and
+does all the maths as array operations: the per-env Python version spent ~0.3 ms per
+control step outside MuJoCo, against ~0.06 ms of physics (profiled, 16 envs, random actions).
 """
 
 from __future__ import annotations
@@ -14,10 +14,10 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from chunkrl.envs.humanoid_stones.physics import BatchPhysics
 from chunkrl.envs.humanoid_stones.stones import N_STONES, make_layout, stone_poses
 
 CONTROL_HZ = 60.0
-SUBSTEPS = 4  # physics steps of 1/240 s per control step
 MAX_STEPS = 1000
 DT = 1.0 / CONTROL_HZ
 OBS_ROBOT = 50
@@ -41,7 +41,8 @@ TERMS = ("progress", "energy", "step_bonus", "target_bonus", "speed", "tall", "p
 
 @dataclass(frozen=True)
 class Physics:
-    """Stacked per-step readings of N MjData (shapes with a leading N)."""
+    """Per-step readings of N simulators (shapes with a leading N), and what is derived from
+    them more than once per step (computed once in :meth:`StonesTask.read`)."""
 
     qpos: np.ndarray  # (N, nq)
     qvel: np.ndarray  # (N, nv)
@@ -50,6 +51,9 @@ class Physics:
     feet_pos: np.ndarray  # (N, 2, 3) right, left
     touch: np.ndarray  # (N, 2) bool: foot on any stone
     touch_target: np.ndarray  # (N,) bool: a foot on the env's target stone
+    ang: np.ndarray  # (N, 3) root roll, pitch, yaw
+    height: np.ndarray  # (N,) root height above the lowest foot (obs[0] and the "tall" rule)
+    scaled: np.ndarray  # (N, 21) hinge angles scaled to [-1, 1] over their ranges
 
 
 def rpy(quat: np.ndarray) -> np.ndarray:
@@ -76,14 +80,10 @@ class StonesTask:
         self.qadr, self.vadr = m.jnt_qposadr[hinges], m.jnt_dofadr[hinges]
         self.lo, self.hi = m.jnt_range[hinges, 0], m.jnt_range[hinges, 1]
         body = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
-        geom = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
         self.root = body("chest")
-        self.feet = np.array([body("right_foot"), body("left_foot")])
-        self.foot_of = np.full(m.ngeom, -1, np.int64)
-        for f, side in enumerate(("right", "left")):
-            self.foot_of[[geom(f"{side}_foot_a"), geom(f"{side}_foot_b")]] = f
-        self.stone_of = np.full(m.ngeom, -1, np.int64)
-        self.stone_of[[geom(f"stone{i}") for i in range(N_STONES)]] = np.arange(N_STONES)
+        if m.nsensordata != 13 + 2 * N_STONES:
+            raise ValueError("the task reads the sensors of physics.load_model(); this model has "
+                             f"{m.nsensordata} sensor values, expected {13 + 2 * N_STONES}")
         self.stone_mocap = np.array([m.body_mocapid[body(f"stone{i}")] for i in range(N_STONES)])
         self.level = np.full(n, int(level))
         self.top = np.zeros((n, N_STONES, 3))
@@ -97,29 +97,23 @@ class StonesTask:
         self._rows = np.arange(n)
 
     # ---- reading the simulators --------------------------------------------------------------
-    def read(self, datas, rows: np.ndarray | None = None) -> Physics:
-        """Stack the readings of ``datas``, which are the simulators of task rows ``rows`` (default all)."""
+    def read(self, physics: BatchPhysics, rows: np.ndarray | None = None) -> Physics:
+        """Readings of task rows ``rows`` (default all) from the state and sensor arrays.
+
+        Sensor layout (``physics.load_model``): root xpos, right and left foot xpos, root
+        xquat, then the (foot, stone) contact counts. As with reading an MjData after
+        mj_step, qpos/qvel are after the last substep and the sensors (poses, contacts)
+        from its start.
+        """
         rows = self._rows if rows is None else rows
-        n = len(rows)
-        qpos = np.stack([d.qpos for d in datas])
-        qvel = np.stack([d.qvel for d in datas])
-        xpos = np.stack([d.xpos for d in datas])
-        quat = np.stack([d.xquat[self.root] for d in datas])
-        touch = np.zeros((n, 2), bool)
-        touch_target = np.zeros(n, bool)
-        ncon = [d.ncon for d in datas]
-        if any(ncon):
-            g1 = np.concatenate([d.contact.geom1[:k] for d, k in zip(datas, ncon)])
-            g2 = np.concatenate([d.contact.geom2[:k] for d, k in zip(datas, ncon)])
-            env = np.repeat(np.arange(n), ncon)
-            f1, f2, k1, k2 = self.foot_of[g1], self.foot_of[g2], self.stone_of[g1], self.stone_of[g2]
-            hit1, hit2 = (f1 >= 0) & (k2 >= 0), (f2 >= 0) & (k1 >= 0)
-            foot = np.concatenate([f1[hit1], f2[hit2]])
-            stone = np.concatenate([k2[hit1], k1[hit2]])
-            who = np.concatenate([env[hit1], env[hit2]])
-            touch[who, foot] = True
-            touch_target[who[stone == self.target[rows][who]]] = True
-        return Physics(qpos, qvel, xpos[:, self.root], quat, xpos[:, self.feet], touch, touch_target)
+        s = physics.sensordata[rows]
+        counts = s[:, 13:].reshape(len(rows), 2, N_STONES) > 0  # (n, foot, stone)
+        touch = counts.any(axis=2)
+        touch_target = counts[np.arange(len(rows)), :, self.target[rows]].any(axis=1)
+        qpos, root, feet = physics.qpos[rows], s[:, 0:3], s[:, 3:9].reshape(len(rows), 2, 3)
+        return Physics(qpos, physics.qvel[rows], root, s[:, 9:13], feet, touch, touch_target,
+                       ang=rpy(s[:, 9:13]), height=root[:, 2] - feet[:, :, 2].min(axis=1),
+                       scaled=2.0 * (qpos[:, self.qadr] - self.lo) / (self.hi - self.lo) - 1.0)
 
     # ---- reset ------------------------------------------------------------------------------------
     def reset_one(self, i: int, data: mujoco.MjData, rng: np.random.Generator) -> None:
@@ -145,22 +139,19 @@ class StonesTask:
         d = self.top[self._rows, self._stone(self.target + 1), :2] - ph.root_pos[:, :2]
         return np.hypot(d[:, 0], d[:, 1])
 
-    def scaled_angles(self, ph: Physics) -> np.ndarray:
-        return 2.0 * (ph.qpos[:, self.qadr] - self.lo) / (self.hi - self.lo) - 1.0
-
     def height(self, ph: Physics) -> np.ndarray:
         """Root height above the lowest foot (obs[0] and the "tall" rule)."""
-        return ph.root_pos[:, 2] - ph.feet_pos[:, :, 2].min(axis=1)
+        return ph.height
 
     def observe(self, ph: Physics, rows: np.ndarray | None = None) -> np.ndarray:
         """Observations of the rows ``ph`` was read for (default all)."""
         rows = self._rows if rows is None else rows
-        ang = rpy(ph.root_quat)
+        ang = ph.ang
         yaw = ang[:, 2]
         c, s = np.cos(yaw), np.sin(yaw)
         v = ph.qvel[:, 0:3]
         vel = np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1], v[:, 2]], axis=1)  # yaw frame
-        robot = np.concatenate([self.height(ph)[:, None], vel, ang[:, :2], self.scaled_angles(ph),
+        robot = np.concatenate([ph.height[:, None], vel, ang[:, :2], ph.scaled,
                                 0.1 * ph.qvel[:, self.vadr], ph.touch.astype(float)], axis=1)
         parts = [np.clip(robot, -5.0, 5.0)]
         for k in range(OBS_TARGETS):
@@ -193,14 +184,13 @@ class StonesTask:
         terms["target_bonus"] = np.where(last & near, TARGET_BONUS, 0.0)
         terms["speed"] = -np.maximum(np.hypot(ph.qvel[:, 0], ph.qvel[:, 1]) - SPEED_LIMIT, 0.0)
         floor = np.minimum(self.top[rows, self.target - 1, 2], self.top[rows, self.target, 2]) + FELL_MARGIN
-        fell = (self.height(ph) <= TALL_HEIGHT) | (ph.root_pos[:, 2] < floor)
+        fell = (ph.height <= TALL_HEIGHT) | (ph.root_pos[:, 2] < floor)
         terms["tall"] = np.where(fell, FALL_PENALTY, TALL_BONUS)
-        ang = rpy(ph.root_quat)
-        roll, pitch = ang[:, 0], ang[:, 1]
+        roll, pitch = ph.ang[:, 0], ph.ang[:, 1]
         bad_pitch = ~((PITCH_OK[0] < pitch) & (pitch < PITCH_OK[1]))
         bad_roll = ~((ROLL_OK[0] < roll) & (roll < ROLL_OK[1]))
         terms["posture"] = -(np.where(bad_pitch, np.abs(pitch), 0.0) + np.where(bad_roll, np.abs(roll), 0.0))
-        terms["joints"] = -JOINT_LIMIT_COST * (np.abs(self.scaled_angles(ph)) > JOINT_LIMIT_FRACTION).sum(axis=1)
+        terms["joints"] = -JOINT_LIMIT_COST * (np.abs(ph.scaled) > JOINT_LIMIT_FRACTION).sum(axis=1)
         self.target = np.where(reached, self.target + 1, self.target)
         self.contact_run = np.where(reached, 0, self.contact_run)
         self.bonus_paid &= ~reached

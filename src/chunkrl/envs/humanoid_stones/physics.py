@@ -1,0 +1,148 @@
+"""N humanoids' simulator state as arrays, stepped by MuJoCo's C rollout on a native thread pool.
+
+Why not N MjData stepped from Python threads: reading N MjData back into arrays took ~3 ms
+per control step at 64 envs (one Python attribute access per field per env), which held
+the batched env to 0.58-0.70 of bare physics. Here the whole state lives in arrays —
+``state`` (mjSTATE_FULLPHYSICS), ``control`` (ctrl + the stones' mocap poses), ``warmstart``
+— and one ``mujoco.rollout`` call steps every env 4 substeps on C threads, writing the
+next states and the sensor readings the task needs (root and feet poses, foot-stone
+contacts; see :func:`load_model`) straight into arrays. Measured in
+``benchmarks/humanoid_vec_env.py``.
+
+One stepping rule serves the single env (N = 1, on the calling thread) and the batched env,
+so both produce the same numbers. The rule differs from calling ``mj_step`` in one place:
+rollout cannot hand back ``qacc_warmstart`` (the constraint solver's initial guess), so it
+is carried over as the last substep's velocity change / dt. The solver converges from any
+guess to its tolerance, so this only moves results at that level; measured over 200
+control steps of 64 falling bodies, the final heights agree with continuous ``mj_step`` to
+1e-12 m (a zero guess: 1e-4 m).
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+from mujoco import rollout
+
+from chunkrl.envs.humanoid_stones.stones import N_STONES
+
+SUBSTEPS = 4  # physics steps of 1/240 s per control step
+FEET = ("right_foot", "left_foot")
+ROOT = "chest"
+FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
+CONTROL = int(mujoco.mjtState.mjSTATE_CTRL.value | mujoco.mjtState.mjSTATE_MOCAP_POS.value
+              | mujoco.mjtState.mjSTATE_MOCAP_QUAT.value)
+
+
+def load_model(xml_path) -> mujoco.MjModel:
+    """The humanoid model plus the sensors the task reads (the sensor order ``StonesTask.read`` expects).
+
+    framepos of the root and both feet (3 x 3), framequat of the root (4) — of the body frames
+    ("xbody": objtype "body" would be the inertial frames) —, then one contact
+    sensor per (foot, stone) counting their contacts (2 x N_STONES). Sensors only read the
+    state, so physics is unchanged; they are added here rather than in the MJCF so that
+    the file stays the body and the stones.
+    """
+    text = open(xml_path).read()
+    lines = [f'<framepos objtype="xbody" objname="{b}"/>' for b in (ROOT, *FEET)]
+    lines.append(f'<framequat objtype="xbody" objname="{ROOT}"/>')
+    lines += [f'<contact body1="{f}" geom2="stone{k}" num="1" data="found"/>' for f in FEET for k in range(N_STONES)]
+    sensors = "<sensor>\n" + "\n".join(lines) + "\n</sensor>\n"
+    if "<sensor" in text:
+        raise ValueError(f"{xml_path} already declares sensors; load_model adds its own")
+    return mujoco.MjModel.from_xml_string(text.replace("</mujoco>", sensors + "</mujoco>"))
+
+
+class BatchPhysics:
+    """``n`` simulators of one model as arrays; :meth:`step` advances all one control step."""
+
+    def __init__(self, model: mujoco.MjModel, n: int, threads: int = 2):
+        if n < 1 or threads < 1:
+            raise ValueError("n and threads must be >= 1")
+        m = self.model = model
+        self.n = n
+        self.nq, self.nv, self.nu = m.nq, m.nv, m.nu
+        nstate, ncontrol = mujoco.mj_stateSize(m, FULLPHYSICS), mujoco.mj_stateSize(m, CONTROL)
+        self.state = np.zeros((n, nstate))  # time, qpos, qvel (no act, no plugin state in this model)
+        self.warmstart = np.zeros((n, self.nv))
+        # Controls per substep; rows repeat (zero-order hold over the 4 substeps).
+        self.control = np.zeros((n, SUBSTEPS, ncontrol))
+        self.sensordata = np.zeros((n, m.nsensordata))
+        self.complete = np.ones(n, bool)
+        """False where the last step did not run all substeps (a MuJoCo warning, e.g. BADQACC)."""
+        self._out_state = np.zeros((n, SUBSTEPS, nstate))
+        self._out_sensor = np.zeros((n, SUBSTEPS, m.nsensordata))
+        pool = threads if (threads > 1 and n > 1) else 0  # 0: run on the calling thread
+        self._rollout = rollout.Rollout(nthread=pool)
+        self._datas = [mujoco.MjData(m) for _ in range(max(pool, 1))]
+        self._models = [m] * n
+        # Envs per pool job: 4 jobs per thread balance envs whose contacts cost more
+        # (16 envs falling: 18.0k control steps/s against 15.9k with one job per thread).
+        self.chunk = max(1, n // (4 * max(pool, 1)))
+        self._qvel = slice(1 + self.nq, 1 + self.nq + self.nv)
+        self._dt = m.opt.timestep
+
+    # ---- views ----------------------------------------------------------------------------
+    @property
+    def qpos(self) -> np.ndarray:
+        return self.state[:, 1:1 + self.nq]
+
+    @property
+    def qvel(self) -> np.ndarray:
+        return self.state[:, self._qvel]
+
+    @property
+    def time(self) -> np.ndarray:
+        return self.state[:, 0]
+
+    # ---- stepping -------------------------------------------------------------------------
+    def step(self, actions: np.ndarray, data: mujoco.MjData | None = None) -> None:
+        """Hold ``actions`` (n, nu) for SUBSTEPS physics steps.
+
+        ``data``: for n = 1 only, the MjData to step in (it then holds the full simulation
+        afterwards, contacts included: the single env renders from it).
+        """
+        self.control[:, :, :self.nu] = actions[:, None, :]
+        t0 = self.time.copy()
+        datas = self._datas if data is None else [data]
+        if data is not None and self.n != 1:
+            raise ValueError("stepping in a given MjData needs n = 1")
+        self._rollout.rollout(self._models, datas, self.state, self.control, control_spec=CONTROL,
+                              skip_checks=True, nstep=SUBSTEPS, initial_warmstart=self.warmstart,
+                              state=self._out_state, sensordata=self._out_sensor, chunk_size=self.chunk)
+        qv = self._out_state[:, :, self._qvel]
+        self.warmstart[:] = (qv[:, -1] - qv[:, -2]) / self._dt
+        self.state[:] = self._out_state[:, -1]
+        self.sensordata[:] = self._out_sensor[:, -1]
+        # Rollout stops a trajectory at its first warning (and BADQACC resets time to 0),
+        # so a step that did not advance the clock by SUBSTEPS dt did not simulate normally.
+        self.complete = np.abs(self.time - (t0 + SUBSTEPS * self._dt)) < 0.5 * self._dt
+
+    # ---- moving rows between arrays and MjData ------------------------------------------
+    def load(self, i: int, data: mujoco.MjData, warmstart: bool = True) -> None:
+        """Row ``i`` := ``data``'s state, controls, stone poses and sensor readings.
+
+        ``data`` must be up to date (``mj_forward`` called). ``warmstart=False`` keeps
+        row i's carried-over solver guess (the single env, whose MjData is stepped by
+        :meth:`step` too).
+        """
+        mujoco.mj_getState(self.model, data, self.state[i], FULLPHYSICS)
+        c = np.empty(self.control.shape[2])
+        mujoco.mj_getState(self.model, data, c, CONTROL)
+        self.control[i] = c
+        if warmstart:
+            self.warmstart[i] = data.qacc_warmstart
+        self.sensordata[i] = data.sensordata
+        self.complete[i] = True
+
+    def store(self, i: int, data: mujoco.MjData) -> None:
+        """``data`` := row i (state, controls, stone poses, solver guess), then ``mj_forward``."""
+        mujoco.mj_setState(self.model, data, self.state[i], FULLPHYSICS)
+        mujoco.mj_setState(self.model, data, self.control[i, 0], CONTROL)
+        data.qacc_warmstart[:] = self.warmstart[i]
+        mujoco.mj_forward(self.model, data)
+
+    def close(self) -> None:
+        if self._rollout is not None:
+            self._rollout.close()
+            self._rollout = None
