@@ -80,6 +80,41 @@ def test_humanoid_preset_carries_the_allsteps_ppo_settings():
     assert (cfg.adam_eps, cfg.max_grad_norm, cfg.ent_coef, cfg.vf_coef) == (1e-5, 2.0, 0.0, 1.0)
     assert (cfg.log_std_init, cfg.gamma, cfg.gae_lambda, cfg.batch_size, cfg.n_epochs) == (-1.5, 0.99, 0.95, 1024, 10)
     assert cfg.hidden == (256,) * 5 and cfg.lr_min == 3e-5 and cfg.learning_rate == 3e-4
+    assert cfg.actor == "allsteps"
+
+
+def test_allsteps_actor_bounds_the_mean_and_survives_save_and_load(tmp_path):
+    import numpy as np
+    import torch
+    from dataclasses import replace
+
+    from stable_baselines3 import PPO
+
+    from chunkrl.experts.ppo import preset, train_expert
+
+    cfg = replace(preset("pendulum"), hidden=(16,) * 5, actor="allsteps", total_timesteps=1024, n_steps=256,
+                  checkpoint_every=512, eval_episodes=2, use_sde=False, log_std_init=-1.5)
+    train_expert(cfg, tmp_path / "run", progress=False)
+    model = PPO.load(tmp_path / "run" / "model.zip", device="cpu")
+    pol = model.policy
+    acts = [type(m).__name__ for m in pol.mlp_extractor.policy_net if not isinstance(m, torch.nn.Linear)]
+    assert acts == ["Softsign"] * 3 + ["ReLU"] * 2
+    assert {type(m).__name__ for m in pol.mlp_extractor.value_net if not isinstance(m, torch.nn.Linear)} == {"ReLU"}
+    assert type(pol.action_net[-1]).__name__ == "Tanh"
+    np.testing.assert_allclose(pol.log_std.detach().numpy(), -1.5, atol=0.05)  # trained 1024 steps only
+    # Push the last layer far out: an unbounded mean would follow, the tanh keeps it in (-1, 1).
+    with torch.no_grad():
+        pol.action_net[0].weight.mul_(1e4)
+        obs = torch.as_tensor(np.random.default_rng(0).normal(size=(64, 3)) * 10, dtype=torch.float32)
+        mean = pol.get_distribution(obs).distribution.mean
+        raw = pol.action_net[0](pol.mlp_extractor.forward_actor(pol.extract_features(obs)))
+    assert raw.abs().max() > 10 and mean.abs().max() <= 1.0
+    # save / load round trip gives the same actions (the class path in the checkpoint resolves)
+    model.save(tmp_path / "again.zip")
+    again = PPO.load(tmp_path / "again.zip", device="cpu")
+    o = np.random.default_rng(1).normal(size=(5, 3)).astype(np.float32)
+    np.testing.assert_array_equal(model.predict(o, deterministic=True)[0], again.predict(o, deterministic=True)[0])
+    assert (tmp_path / "run" / "actor.safetensors").exists()
 
 
 def test_thread_chooser_times_both_settings_and_keeps_the_faster():

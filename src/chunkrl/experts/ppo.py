@@ -30,6 +30,10 @@ class PPOExpertConfig:
     hidden: tuple[int, ...]
     """Hidden widths of actor and critic (thesis §6.1: pendulum 128-128-64, pointmass 256x3)."""
     total_timesteps: int
+    actor: str = "mlp"
+    """"mlp": SB3's MlpPolicy, ReLU, unbounded Gaussian mean. "allsteps": ALLSTEPS's actor
+    (softsign on the first three hidden layers, ReLU on the rest, tanh-bounded mean) beside
+    a ReLU critic; see :mod:`chunkrl.experts.allsteps_policy`."""
     n_envs: int = 4
     n_steps: int = 1024
     batch_size: int = 64
@@ -76,6 +80,8 @@ class PPOExpertConfig:
     """Episodes for the final expert and reference-policy evaluation (reference.json)."""
 
     def __post_init__(self):
+        if self.actor not in ("mlp", "allsteps"):
+            raise ValueError(f"actor must be 'mlp' or 'allsteps', got {self.actor!r}")
         if self.total_timesteps < 1 or self.n_envs < 1 or self.checkpoint_every < 1:
             raise ValueError("total_timesteps, n_envs and checkpoint_every must be >= 1")
         if not 0 < self.gamma <= 1:
@@ -93,9 +99,11 @@ PRESETS: dict[str, PPOExpertConfig] = {
     # lambda 0.95, lr 3e-4 x0.99 per update down to 3e-5, Adam eps 1e-5, grad clip 2, no entropy
     # bonus, value coefficient 1, log-std -1.5. 16 envs x 512 steps per update (ALLSTEPS:
     # 100 x 400 = 40k) to fit two cores; the lr decay is rescaled to the same per-step rate.
-    # Budget 60M steps as in the ALLSTEPS logs. SB3's Gaussian mean is not tanh-bounded.
+    # Budget 60M steps as in the ALLSTEPS logs. Actor as ALLSTEPS's (softsign/ReLU trunk,
+    # tanh-bounded mean): SB3's ReLU MlpPolicy with an unbounded mean plateaued at ~610 per
+    # training episode from 12M to 15M steps, crouch-walking 3 stones (training/humanoid-expert).
     "humanoid": PPOExpertConfig(
-        task="humanoid", hidden=(256,) * 5, total_timesteps=60_000_000, n_envs=16, n_steps=512,
+        task="humanoid", hidden=(256,) * 5, actor="allsteps", total_timesteps=60_000_000, n_envs=16, n_steps=512,
         batch_size=1024, n_epochs=10, gamma=0.99, gae_lambda=0.95, learning_rate=3e-4,
         # x0.99 per 40k steps, as ALLSTEPS.
         lr_decay_per_update=0.99 ** (16 * 512 / 40_000), lr_min=3e-5,
@@ -288,7 +296,7 @@ def export_networks(model, out: Path, cfg: PPOExpertConfig) -> None:
     pol = model.policy
     actor = torch.nn.Sequential(*pol.mlp_extractor.policy_net, pol.action_net)
     critic = torch.nn.Sequential(*pol.mlp_extractor.value_net, pol.value_net)
-    meta = {"hidden": list(cfg.hidden), "obs_dim": int(model.observation_space.shape[0]),
+    meta = {"hidden": list(cfg.hidden), "actor": cfg.actor, "obs_dim": int(model.observation_space.shape[0]),
             "act_dim": int(model.action_space.shape[0]), "gamma": cfg.gamma}
     save_module(actor, out / "actor.safetensors", {**meta, "role": "actor"})
     save_module(critic, out / "critic.safetensors", {**meta, "role": "critic V_o"})
@@ -356,7 +364,11 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
         policy_kwargs = dict(net_arch=dict(pi=list(cfg.hidden), vf=list(cfg.hidden)),
                              activation_fn=torch.nn.ReLU, log_std_init=cfg.log_std_init,
                              optimizer_kwargs=dict(eps=cfg.adam_eps))
-        model = PPO("MlpPolicy", venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
+        if cfg.actor == "mlp":
+            policy = "MlpPolicy"
+        else:
+            from chunkrl.experts.allsteps_policy import AllstepsPolicy as policy
+        model = PPO(policy, venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
                     n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
                     learning_rate=_lr(cfg), clip_range=cfg.clip_range,
                     ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm,
@@ -366,8 +378,11 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
         # a = 0.5 = g (hover): a policy starting at a ~ 0 falls within ~15 steps and PPO
         # stayed in that local optimum (ep_len 13 after 150k steps in our first run).
         centre = (venv.action_space.low + venv.action_space.high) / 2
+        head = model.policy.action_net
+        if isinstance(head, torch.nn.Sequential):  # tanh-bounded mean: the bias sits before the tanh
+            head, centre = head[0], np.arctanh(np.clip(centre, -0.99, 0.99))
         with torch.no_grad():
-            model.policy.action_net.bias.copy_(torch.as_tensor(centre, dtype=torch.float32))
+            head.bias.copy_(torch.as_tensor(centre, dtype=torch.float32))
     # SB3's CSV writer truncates its file, so each (re)start logs to its own segment.
     segment = len(list((out / "sb3_log").glob("segment-*"))) if (out / "sb3_log").exists() else 0
     model.set_logger(configure(str(out / "sb3_log" / f"segment-{segment}"), ["csv"]))

@@ -1,0 +1,60 @@
+"""ALLSTEPS's actor as an SB3 policy (allsteps.md, "PPO used for the expert").
+
+The ALLSTEPS actor is 5 x 256 with softsign on the first three hidden layers and ReLU on
+the last two, and a tanh on the Gaussian mean so that the mean stays inside the action box;
+log-std is state-independent (SB3's, initialised by ``log_std_init``). The critic is a
+5 x 256 ReLU MLP (the thesis's size). SB3 checkpoints store this module's class path, so
+keep the names.
+"""
+
+from __future__ import annotations
+
+import torch
+from stable_baselines3.common.policies import ActorCriticPolicy
+
+SOFTSIGN_LAYERS = 3
+
+
+class AllstepsExtractor(torch.nn.Module):
+    """Actor trunk (softsign x 3, then ReLU) and critic trunk (ReLU), side by side.
+
+    Attribute names follow SB3's MlpExtractor (policy_net, value_net, latent_dim_*), so SB3
+    and ``export_networks`` treat it alike.
+    """
+
+    def __init__(self, obs_dim: int, hidden: tuple[int, ...]):
+        super().__init__()
+        if not hidden:
+            raise ValueError("AllstepsExtractor needs at least one hidden layer")
+
+        def trunk(act):
+            layers, last = [], obs_dim
+            for i, width in enumerate(hidden):
+                layers += [torch.nn.Linear(last, width), act(i)]
+                last = width
+            return torch.nn.Sequential(*layers)
+
+        self.policy_net = trunk(lambda i: torch.nn.Softsign() if i < SOFTSIGN_LAYERS else torch.nn.ReLU())
+        self.value_net = trunk(lambda i: torch.nn.ReLU())
+        self.latent_dim_pi = self.latent_dim_vf = hidden[-1]
+
+    def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.policy_net(features), self.value_net(features)
+
+    def forward_actor(self, features: torch.Tensor) -> torch.Tensor:
+        return self.policy_net(features)
+
+    def forward_critic(self, features: torch.Tensor) -> torch.Tensor:
+        return self.value_net(features)
+
+
+class AllstepsPolicy(ActorCriticPolicy):
+    """SB3 actor-critic with :class:`AllstepsExtractor` and a tanh-bounded Gaussian mean."""
+
+    def _build_mlp_extractor(self) -> None:
+        hidden = self.net_arch["pi"] if isinstance(self.net_arch, dict) else self.net_arch
+        self.mlp_extractor = AllstepsExtractor(self.features_dim, tuple(hidden))
+
+    def _build(self, lr_schedule) -> None:
+        super()._build(lr_schedule)  # the optimizer already holds action_net's weights; Tanh has none
+        self.action_net = torch.nn.Sequential(self.action_net, torch.nn.Tanh())
