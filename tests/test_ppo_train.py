@@ -72,15 +72,15 @@ def test_curriculum_steps_up_when_the_mean_return_passes_the_threshold(tmp_path)
 
 def test_humanoid_preset_carries_the_allsteps_ppo_settings():
     # allsteps.md: Adam eps 1e-5, gradient-norm clip 2.0, no entropy bonus, value coefficient 1,
-    # log-std -1.5, gamma 0.99, lambda 0.95, minibatch 1024, 10 epochs, 5 x 256.
+    # log-std -1.5, gamma 0.99, lambda 0.95, minibatch ~1024 (40 of 1000 per 40k), 10 epochs, 5 x 256.
     # (A comment once swallowed four of these and the run trained with SB3's defaults.)
     from chunkrl.experts.ppo import preset
 
     cfg = preset("humanoid")
     assert (cfg.adam_eps, cfg.max_grad_norm, cfg.ent_coef, cfg.vf_coef) == (1e-5, 2.0, 0.0, 1.0)
-    assert (cfg.log_std_init, cfg.gamma, cfg.gae_lambda, cfg.batch_size, cfg.n_epochs) == (-1.5, 0.99, 0.95, 1024, 10)
+    assert (cfg.log_std_init, cfg.gamma, cfg.gae_lambda, cfg.batch_size, cfg.n_epochs) == (-1.5, 0.99, 0.95, 1000, 10)
     assert cfg.hidden == (256,) * 5 and cfg.lr_min == 3e-5 and cfg.learning_rate == 3e-4
-    assert cfg.actor == "allsteps"
+    assert cfg.actor == "allsteps" and cfg.n_envs * cfg.n_steps == 40_000 and cfg.lr_decay_per_update == 0.99
 
 
 def test_allsteps_actor_bounds_the_mean_and_survives_save_and_load(tmp_path):

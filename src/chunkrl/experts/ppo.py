@@ -97,18 +97,20 @@ PRESETS: dict[str, PPOExpertConfig] = {
         sde_sample_freq=4, total_timesteps=300_000),
     # ALLSTEPS's PPO (allsteps.md): 5 x 256, 10 epochs, minibatch 1024, clip 0.2, gamma 0.99,
     # lambda 0.95, lr 3e-4 x0.99 per update down to 3e-5, Adam eps 1e-5, grad clip 2, no entropy
-    # bonus, value coefficient 1, log-std -1.5. 16 envs x 512 steps per update (ALLSTEPS:
-    # 100 x 400 = 40k) to fit two cores; the lr decay is rescaled to the same per-step rate.
-    # Budget 60M steps as in the ALLSTEPS logs. Actor as ALLSTEPS's (softsign/ReLU trunk,
-    # tanh-bounded mean): SB3's ReLU MlpPolicy with an unbounded mean plateaued at ~610 per
-    # training episode from 12M to 15M steps, crouch-walking 3 stones (training/humanoid-expert).
+    # bonus, value coefficient 1, log-std -1.5, and its batch: 100 envs x 400 steps = 40k per
+    # update. (Session 2 ran 16 x 512 = 8k per update, lr decay rescaled per step: 5x more
+    # policy updates per sample, each allowed to move up to the clip range; the action std fell
+    # 0.22 -> 0.14 in 3.3M steps and 0.08 by 15M, and the return plateaued at ~610 from 12M to
+    # 16M steps, crouch-walking 3 stones: training/humanoid-expert.) Actor as ALLSTEPS's
+    # (softsign/ReLU trunk, tanh-bounded mean). Budget 60M steps as in the ALLSTEPS logs.
     "humanoid": PPOExpertConfig(
-        task="humanoid", hidden=(256,) * 5, actor="allsteps", total_timesteps=60_000_000, n_envs=16, n_steps=512,
-        batch_size=1024, n_epochs=10, gamma=0.99, gae_lambda=0.95, learning_rate=3e-4,
-        # x0.99 per 40k steps, as ALLSTEPS.
-        lr_decay_per_update=0.99 ** (16 * 512 / 40_000), lr_min=3e-5,
+        task="humanoid", hidden=(256,) * 5, actor="allsteps", total_timesteps=60_000_000, n_envs=100,
+        # 40 minibatches of 1000 (ALLSTEPS: 40000 // 1024 = 39 minibatches of 1025; SB3 would
+        # add a 40th of 64 samples after 39 of 1024, a full, noisy Adam step).
+        n_steps=400, batch_size=1000, n_epochs=10, gamma=0.99, gae_lambda=0.95, learning_rate=3e-4,
+        lr_decay_per_update=0.99, lr_min=3e-5,
         adam_eps=1e-5, max_grad_norm=2.0, ent_coef=0.0, vf_coef=1.0,
-        log_std_init=-1.5, curriculum=True, stall_steps=120, checkpoint_every=100_000, eval_episodes=20,
+        log_std_init=-1.5, curriculum=True, stall_steps=120, checkpoint_every=200_000, eval_episodes=20,
         update_threads=2),
     "pointmass": PPOExpertConfig(
         task="pointmass", hidden=(256, 256, 256), total_timesteps=2_000_000, n_envs=8, n_steps=1024,

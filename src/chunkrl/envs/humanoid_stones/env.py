@@ -144,7 +144,8 @@ class HumanoidStonesEnv(gym.Env):
         mujoco.mj_setState(self.model, self.data, np.asarray(s["physics"]), mujoco.mjtState.mjSTATE_INTEGRATION)
         mujoco.mj_forward(self.model, self.data)
         self.physics.load(0, self.data)
-        self.physics.warmstart[0] = s["warmstart"]  # the carried-over solver guess (physics.py)
+        # The carried-over solver guess (physics.py); a snapshot without one restarts it from MjData's.
+        self.physics.warmstart[0] = s.get("warmstart", self.data.qacc_warmstart)
         self.task.set_row(0, s["task"])
         self.np_random.bit_generator.state = s["rng"]
 
