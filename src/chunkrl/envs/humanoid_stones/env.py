@@ -106,7 +106,7 @@ class HumanoidStonesEnv(gym.Env):
 
     def height_above_lowest_foot(self) -> float:
         self.physics.load(0, self.data, warmstart=False)
-        return float(self.task.height(self.task.read(self.physics))[0])
+        return float(self.task.read(self.physics).height[0])
 
     # ---- gymnasium API -----------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):

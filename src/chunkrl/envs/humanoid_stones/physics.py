@@ -30,6 +30,10 @@ SUBSTEPS = 4  # physics steps of 1/240 s per control step
 FEET = ("right_foot", "left_foot")
 ROOT = "chest"
 FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
+# Sensor layout written by load_model and read by StonesTask.read.
+SENSOR_ROOT_POS, SENSOR_FEET_POS, SENSOR_ROOT_QUAT = slice(0, 3), slice(3, 9), slice(9, 13)
+SENSOR_CONTACTS = slice(13, 13 + 2 * N_STONES)  # (foot, stone) contact counts, foot-major
+N_SENSORDATA = SENSOR_CONTACTS.stop
 CONTROL = int(mujoco.mjtState.mjSTATE_CTRL.value | mujoco.mjtState.mjSTATE_MOCAP_POS.value
               | mujoco.mjtState.mjSTATE_MOCAP_QUAT.value)
 
@@ -50,7 +54,9 @@ def load_model(xml_path) -> mujoco.MjModel:
     sensors = "<sensor>\n" + "\n".join(lines) + "\n</sensor>\n"
     if "<sensor" in text:
         raise ValueError(f"{xml_path} already declares sensors; load_model adds its own")
-    return mujoco.MjModel.from_xml_string(text.replace("</mujoco>", sensors + "</mujoco>"))
+    model = mujoco.MjModel.from_xml_string(text.replace("</mujoco>", sensors + "</mujoco>"))
+    assert model.nsensordata == N_SENSORDATA, "sensor layout constants out of step with the sensors written"
+    return model
 
 
 class BatchPhysics:
@@ -102,11 +108,11 @@ class BatchPhysics:
         ``data``: for n = 1 only, the MjData to step in (it then holds the full simulation
         afterwards, contacts included: the single env renders from it).
         """
-        self.control[:, :, :self.nu] = actions[:, None, :]
-        t0 = self.time.copy()
-        datas = self._datas if data is None else [data]
         if data is not None and self.n != 1:
             raise ValueError("stepping in a given MjData needs n = 1")
+        datas = self._datas if data is None else [data]
+        self.control[:, :, :self.nu] = actions[:, None, :]
+        t0 = self.time.copy()
         self._rollout.rollout(self._models, datas, self.state, self.control, control_spec=CONTROL,
                               skip_checks=True, nstep=SUBSTEPS, initial_warmstart=self.warmstart,
                               state=self._out_state, sensordata=self._out_sensor, chunk_size=self.chunk)
@@ -134,13 +140,6 @@ class BatchPhysics:
             self.warmstart[i] = data.qacc_warmstart
         self.sensordata[i] = data.sensordata
         self.complete[i] = True
-
-    def store(self, i: int, data: mujoco.MjData) -> None:
-        """``data`` := row i (state, controls, stone poses, solver guess), then ``mj_forward``."""
-        mujoco.mj_setState(self.model, data, self.state[i], FULLPHYSICS)
-        mujoco.mj_setState(self.model, data, self.control[i, 0], CONTROL)
-        data.qacc_warmstart[:] = self.warmstart[i]
-        mujoco.mj_forward(self.model, data)
 
     def close(self) -> None:
         if self._rollout is not None:

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from chunkrl.envs.humanoid_stones.physics import BatchPhysics
+from chunkrl.envs.humanoid_stones.physics import (N_SENSORDATA, SENSOR_CONTACTS, SENSOR_FEET_POS, SENSOR_ROOT_POS,
+                                                  SENSOR_ROOT_QUAT, BatchPhysics)
 from chunkrl.envs.humanoid_stones.stones import N_STONES, make_layout, stone_poses
 
 CONTROL_HZ = 60.0
@@ -81,9 +82,9 @@ class StonesTask:
         self.lo, self.hi = m.jnt_range[hinges, 0], m.jnt_range[hinges, 1]
         body = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
         self.root = body("chest")
-        if m.nsensordata != 13 + 2 * N_STONES:
+        if m.nsensordata != N_SENSORDATA:
             raise ValueError("the task reads the sensors of physics.load_model(); this model has "
-                             f"{m.nsensordata} sensor values, expected {13 + 2 * N_STONES}")
+                             f"{m.nsensordata} sensor values, expected {N_SENSORDATA}")
         self.stone_mocap = np.array([m.body_mocapid[body(f"stone{i}")] for i in range(N_STONES)])
         self.level = np.full(n, int(level))
         self.top = np.zeros((n, N_STONES, 3))
@@ -100,19 +101,20 @@ class StonesTask:
     def read(self, physics: BatchPhysics, rows: np.ndarray | None = None) -> Physics:
         """Readings of task rows ``rows`` (default all) from the state and sensor arrays.
 
-        Sensor layout (``physics.load_model``): root xpos, right and left foot xpos, root
+        Sensor layout (``physics.SENSOR_*``, written by ``load_model``): root xpos, right and left foot xpos, root
         xquat, then the (foot, stone) contact counts. As with reading an MjData after
         mj_step, qpos/qvel are after the last substep and the sensors (poses, contacts)
         from its start.
         """
         rows = self._rows if rows is None else rows
-        s = physics.sensordata[rows]
-        counts = s[:, 13:].reshape(len(rows), 2, N_STONES) > 0  # (n, foot, stone)
+        s, n = physics.sensordata[rows], len(rows)
+        counts = s[:, SENSOR_CONTACTS].reshape(n, 2, N_STONES) > 0  # (n, foot, stone)
         touch = counts.any(axis=2)
-        touch_target = counts[np.arange(len(rows)), :, self.target[rows]].any(axis=1)
-        qpos, root, feet = physics.qpos[rows], s[:, 0:3], s[:, 3:9].reshape(len(rows), 2, 3)
-        return Physics(qpos, physics.qvel[rows], root, s[:, 9:13], feet, touch, touch_target,
-                       ang=rpy(s[:, 9:13]), height=root[:, 2] - feet[:, :, 2].min(axis=1),
+        touch_target = counts[np.arange(n), :, self.target[rows]].any(axis=1)
+        qpos, root, quat = physics.qpos[rows], s[:, SENSOR_ROOT_POS], s[:, SENSOR_ROOT_QUAT]
+        feet = s[:, SENSOR_FEET_POS].reshape(n, 2, 3)
+        return Physics(qpos, physics.qvel[rows], root, quat, feet, touch, touch_target,
+                       ang=rpy(quat), height=root[:, 2] - feet[:, :, 2].min(axis=1),
                        scaled=2.0 * (qpos[:, self.qadr] - self.lo) / (self.hi - self.lo) - 1.0)
 
     # ---- reset ------------------------------------------------------------------------------------
@@ -138,10 +140,6 @@ class StonesTask:
     def progress_distance(self, ph: Physics) -> np.ndarray:
         d = self.top[self._rows, self._stone(self.target + 1), :2] - ph.root_pos[:, :2]
         return np.hypot(d[:, 0], d[:, 1])
-
-    def height(self, ph: Physics) -> np.ndarray:
-        """Root height above the lowest foot (obs[0] and the "tall" rule)."""
-        return ph.height
 
     def observe(self, ph: Physics, rows: np.ndarray | None = None) -> np.ndarray:
         """Observations of the rows ``ph`` was read for (default all)."""

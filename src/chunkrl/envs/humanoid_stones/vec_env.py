@@ -63,9 +63,9 @@ class HumanoidStonesVecEnv(VecEnv):
         self.task.steps += 1
         obs, reward, terms, fell, truncated, finite, _ = step_outputs(self.task, self.physics, self._actions)
         dones = fell | truncated
-        rows = np.stack([terms[k] for k in TERMS], axis=1).tolist()
+        per_env_terms = np.stack([terms[k] for k in TERMS], axis=1).tolist()
         stones = (self.task.target - 1).tolist()
-        infos = [{"reward_terms": dict(zip(TERMS, r)), "stones_reached": k} for r, k in zip(rows, stones)]
+        infos = [{"reward_terms": dict(zip(TERMS, r)), "stones_reached": k} for r, k in zip(per_env_terms, stones)]
         for i in np.flatnonzero(dones):
             infos[i]["terminal_observation"] = obs[i].copy()
             infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not fell[i])
