@@ -1,16 +1,24 @@
-"""Batched humanoid control steps/s against the raw physics limit, side by side in one run.
+"""Batched humanoid control steps/s against the raw physics limit, in alternating blocks of one run.
 
-Raw limit: the bare model (humanoid.xml, none of the task's sensors) stepped 4 substeps per
-control step from the same states with the same controls, with the env's resets replayed
-at the same steps (identical trajectories: without the resets the raw bodies would drop
-through the void after a fall, contact-free and cheaper than the env's). Two raw runs, and
-the ratio is taken against the faster:
-  * ``rollout``: mujoco.rollout on a native pool of ``--threads`` threads (the C loop, no
-    Python per step), what the env uses;
-  * ``mj_step``: N MjData stepped by ``mj_step`` from ``--threads`` Python threads (the
-    calling thread steps one group), what the env used before.
-Batched: HumanoidStonesVecEnv doing the same plus sensors, observations, rewards, infos and
-resets. Prints the ratio (goal >= 0.8). Run: python benchmarks/humanoid_vec_env.py [--envs 16]
+Every control step is run four times from the same states with the same actions:
+  * ``env``: HumanoidStonesVecEnv.step — physics plus sensors, observations, rewards, infos
+    and resets (what PPO pays);
+  * ``rollout``: the bare model (humanoid.xml, none of the task's sensors) stepped 4
+    substeps by mujoco.rollout on the same native pool of ``--threads`` threads;
+  * ``mj_step``: the bare model in N MjData stepped by ``mj_step`` from ``--threads``
+    Python threads (what the env used before the rollout); the states are loaded untimed;
+  * ``sensors`` (diagnostic): the env's own model, its task sensors included, by rollout.
+The env runs a block of ``--block`` steps, recording each step's starting states; then each
+raw runner replays the block's steps back to back from those states, so all follow the
+env's trajectories, resets included (checked: the rollout replay ends in the env's states
+exactly). Why blocks: this machine's speed drifts by up to ~25 % over seconds (the same
+150 steps timed at 10k-16k control steps/s in one process), which made ratios of runs
+timed one after the other unreliable; within a block of ~0.1 s the drift is small, and
+the raw runs still step back to back (interleaving single steps left the raw runners'
+thread pools cold and made raw look ~25 % slower than it is).
+
+Prints the ratio env / max(rollout, mj_step) (goal >= 0.8), and env / sensors.
+Run: python benchmarks/humanoid_vec_env.py [--envs 100] [--policy ZIP]
 """
 
 import argparse
@@ -26,112 +34,109 @@ from chunkrl.envs.humanoid_stones.physics import CONTROL, FULLPHYSICS
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
 
 
+class RawRollout:
+    """One control step of ``model`` for N states by mujoco.rollout (the env's stepping rule, nothing else)."""
+
+    def __init__(self, model, n, threads, chunk, nstate):
+        self.model, self.n, self.chunk = model, n, chunk
+        self.pool = threads if threads > 1 else 0
+        self.roll = rollout.Rollout(nthread=self.pool)
+        self.datas = [mujoco.MjData(model) for _ in range(max(self.pool, 1))]
+        self.out = np.zeros((n, SUBSTEPS, nstate))
+        self.sensordata = np.zeros((n, SUBSTEPS, model.nsensordata)) if model.nsensordata else None
+
+    def step(self, state, warm, ctrl) -> float:
+        t0 = time.perf_counter()
+        self.roll.rollout([self.model] * self.n, self.datas, state, ctrl, control_spec=CONTROL, skip_checks=True,
+                          nstep=SUBSTEPS, initial_warmstart=warm, state=self.out, sensordata=self.sensordata,
+                          chunk_size=self.chunk)
+        return time.perf_counter() - t0
+
+
+class RawMjStep:
+    """One control step of ``model`` for N MjData by mj_step from Python threads (loading untimed)."""
+
+    def __init__(self, model, n, threads):
+        self.model = model
+        self.datas = [mujoco.MjData(model) for _ in range(n)]
+        self.groups = [list(range(n))[k::threads] for k in range(threads)]
+        self.pool = ThreadPoolExecutor(max(threads - 1, 1))
+
+    def _group(self, group):
+        for i in group:
+            for _ in range(SUBSTEPS):
+                mujoco.mj_step(self.model, self.datas[i])
+
+    def step(self, state, warm, ctrl) -> float:
+        for i, d in enumerate(self.datas):
+            mujoco.mj_setState(self.model, d, state[i], FULLPHYSICS)
+            mujoco.mj_setState(self.model, d, ctrl[i, 0], CONTROL)
+            d.qacc_warmstart[:] = warm[i]
+        t0 = time.perf_counter()
+        pending = [self.pool.submit(self._group, g) for g in self.groups[1:]]
+        self._group(self.groups[0])
+        for f in pending:
+            f.result()
+        return time.perf_counter() - t0
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--envs", type=int, default=16)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--steps", type=int, default=300, help="control steps per env per measurement")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=600, help="control steps per env")
+    ap.add_argument("--block", type=int, default=10, help="control steps per env block and per raw replay block")
     ap.add_argument("--policy", help="SB3 .zip whose deterministic actions drive the bodies (untimed) instead of "
                                      "random torques: a policy falls far less often, so resets weigh less")
     args = ap.parse_args()
     n, rng = args.envs, np.random.default_rng(0)
     venv = HumanoidStonesVecEnv(n, threads=args.threads, curriculum_level=5)
-    venv.reset()
+    ph = venv.physics
     bare = mujoco.MjModel.from_xml_path(str(XML))
-    assert mujoco.mj_stateSize(bare, FULLPHYSICS) == venv.physics.state.shape[1] and bare.nsensordata == 0
-    # Small random torques keep the bodies in contact with the stones for a while, like a policy.
-    acts = rng.uniform(-0.2, 0.2, (args.steps, n, bare.nu))
-    model_pi = None
+    nstate = ph.state.shape[1]
+    assert mujoco.mj_stateSize(bare, FULLPHYSICS) == nstate and bare.nsensordata == 0
+    policy = None
     if args.policy:
         from stable_baselines3 import PPO
 
-        model_pi = PPO.load(args.policy, device="cpu")
-
-    # raw 1: the C rollout loop on a native pool
-    pool_threads = args.threads if args.threads > 1 else 0
-    roll = rollout.Rollout(nthread=pool_threads)
-    out_state = np.zeros((n, SUBSTEPS, venv.physics.state.shape[1]))
-
-    def raw_rollout(start, resets, model=bare):
-        """``model=venv.model``: the same with the task's sensors (a diagnostic: what they cost)."""
-        state, warm, ctrl = (a.copy() for a in start)
-        roll_datas = [mujoco.MjData(model) for _ in range(max(pool_threads, 1))]
-        sensordata = np.zeros((n, SUBSTEPS, model.nsensordata)) if model.nsensordata else None
-        t0 = time.perf_counter()
-        for t in range(args.steps):
-            ctrl[:, :, :bare.nu] = acts[t][:, None]
-            roll.rollout([model] * n, roll_datas, state, ctrl, control_spec=CONTROL, skip_checks=True, nstep=SUBSTEPS,
-                         initial_warmstart=warm, state=out_state, sensordata=sensordata, chunk_size=venv.physics.chunk)
-            warm[:] = (out_state[:, -1, 1 + bare.nq:] - out_state[:, -2, 1 + bare.nq:]) / bare.opt.timestep
-            state[:] = out_state[:, -1]
-            for i, (s, w, c) in resets.get(t, ()):
-                state[i], warm[i], ctrl[i] = s, w, c
-        return time.perf_counter() - t0
-
-    # raw 2: mj_step from Python threads
-    datas = [mujoco.MjData(bare) for _ in range(n)]
-    groups = [list(range(n))[k::args.threads] for k in range(args.threads)]
-    pool = ThreadPoolExecutor(max(args.threads - 1, 1))
-
-    def load(i, s, w, c):
-        mujoco.mj_resetData(bare, datas[i])
-        mujoco.mj_setState(bare, datas[i], s, FULLPHYSICS)
-        mujoco.mj_setState(bare, datas[i], c[0], CONTROL)
-        datas[i].qacc_warmstart[:] = w
-
-    def raw_group(group, t):
-        for i in group:
-            datas[i].ctrl[:] = acts[t, i]
-            for _ in range(SUBSTEPS):
-                mujoco.mj_step(bare, datas[i])
-
-    def raw_mj_step(start, resets):
-        for i in range(n):
-            load(i, *(a[i] for a in start))
-        t0 = time.perf_counter()
-        for t in range(args.steps):
-            pending = [pool.submit(raw_group, g, t) for g in groups[1:]]
-            raw_group(groups[0], t)
-            for f in pending:
-                f.result()
-            for i, (s, w, c) in resets.get(t, ()):
-                load(i, s, w, c)
-        return time.perf_counter() - t0
-
-    ph = venv.physics
-    snapshot = lambda rows: [(i, (ph.state[i].copy(), ph.warmstart[i].copy(), ph.control[i].copy())) for i in rows]
-    resets_total = 0
-    rates = {"env": [], "rollout": [], "mj_step": [], "sensors": []}
-    shares = []
-    for _ in range(args.repeats):
-        obs = venv.reset()
-        start = (ph.state.copy(), ph.warmstart.copy(), ph.control.copy())
-        venv.physics_seconds, wall, resets = 0.0, 0.0, {}
-        for t in range(args.steps):
-            if model_pi is not None:  # untimed: the policy's forward pass is not the env's cost
-                acts[t] = np.clip(model_pi.predict(obs, deterministic=True)[0], -1, 1)
+        policy = PPO.load(args.policy, device="cpu")
+    raws = {"rollout": RawRollout(bare, n, args.threads, ph.chunk, nstate),
+            "mj_step": RawMjStep(bare, n, args.threads),
+            "sensors": RawRollout(venv.model, n, args.threads, ph.chunk, nstate)}
+    seconds = {k: 0.0 for k in ("env", *raws)}
+    venv.physics_seconds, resets = 0.0, 0
+    obs = venv.reset()
+    for block in range(0, args.steps, args.block):
+        starts = []  # each step's pre-step states and controls, for the raw replays
+        for t in range(block, min(block + args.block, args.steps)):
+            if policy is not None:  # untimed: the policy's forward pass is not the env's cost
+                a = np.clip(policy.predict(obs, deterministic=True)[0], -1, 1)
+            else:  # small random torques keep the bodies in contact with the stones for a while
+                a = rng.uniform(-0.2, 0.2, (n, bare.nu))
+            ctrl = ph.control.copy()
+            ctrl[:, :, :bare.nu] = a[:, None]
+            starts.append((ph.state.copy(), ph.warmstart.copy(), ctrl))
             t0 = time.perf_counter()
-            obs, _, dones, _ = venv.step(acts[t])
-            wall += time.perf_counter() - t0
-            if dones.any():  # recorded (untimed) for the raw replays
-                resets[t] = snapshot(np.flatnonzero(dones))
-        resets_total += sum(len(v) for v in resets.values())
-        rates["env"].append(args.steps * n / wall)
-        shares.append(venv.physics_seconds / wall)
-        rates["rollout"].append(args.steps * n / raw_rollout(start, resets))
-        rates["mj_step"].append(args.steps * n / raw_mj_step(start, resets))
-        rates["sensors"].append(args.steps * n / raw_rollout(start, resets, venv.model))
-    med = {k: float(np.median(v)) for k, v in rates.items()}
-    raw = max(med["rollout"], med["mj_step"])
-    print(f"envs {n}, threads {args.threads}: raw physics rollout {med['rollout']:,.0f} / mj_step threads "
-          f"{med['mj_step']:,.0f} control steps/s ({raw * SUBSTEPS:,.0f} physics steps/s at best); "
-          f"batched env {med['env']:,.0f} control steps/s; ratio {med['env'] / raw:.2f} against the faster "
-          f"raw (goal >= 0.8)")
-    print(f"  physics share of the batched env's own step time: {np.median(shares):.2f}; rollout of the env's "
-          f"model (its sensors included) {med['sensors']:,.0f} control steps/s; "
+            obs, _, dones, _ = venv.step(a)
+            seconds["env"] += time.perf_counter() - t0
+            resets += int(dones.sum())
+            starts[-1] += (ph.state.copy(), dones)
+        for k, raw in raws.items():  # the same steps back to back, from the env's own states
+            for state, warm, ctrl, after, dones in starts:
+                seconds[k] += raw.step(state.copy(), warm.copy(), ctrl)
+                if k == "rollout":  # the replays reproduce the env's physics exactly (rows not reset)
+                    assert np.array_equal(raw.out[~dones, -1], after[~dones]), "raw and env physics differ"
+    rate = {k: args.steps * n / s for k, s in seconds.items()}
+    raw = max(rate["rollout"], rate["mj_step"])
+    print(f"envs {n}, threads {args.threads}, {args.steps} control steps in blocks of {args.block}: raw physics rollout "
+          f"{rate['rollout']:,.0f} / mj_step threads {rate['mj_step']:,.0f} control steps/s "
+          f"({raw * SUBSTEPS:,.0f} physics steps/s at best); batched env {rate['env']:,.0f} control steps/s; "
+          f"ratio {rate['env'] / raw:.2f} against the faster raw (goal >= 0.8)")
+    print(f"  against the env's own model (its task sensors included) rolled out bare, {rate['sensors']:,.0f} "
+          f"control steps/s: ratio {rate['env'] / rate['sensors']:.2f}")
+    print(f"  physics share of the batched env's step time: {venv.physics_seconds / seconds['env']:.2f}; "
           f"actions: {'policy ' + args.policy if args.policy else 'random'}, "
-          f"one reset per {args.steps * n * args.repeats / max(resets_total, 1):.0f} env steps")
+          f"one reset per {args.steps * n / max(resets, 1):.0f} env steps")
 
 
 if __name__ == "__main__":

@@ -162,3 +162,40 @@ def test_reward_normalised_expert_gives_v_o_in_return_units(tmp_path):
     # and the run resumes with its return statistics
     train_expert(replace(cfg, total_timesteps=3072), tmp_path / "e", resume=True, progress=False, total_timesteps=3072)
     assert json.loads((tmp_path / "e" / "value_scale.json").read_text())["value_scale"] != scale
+
+
+def test_ship_run_makes_a_smaller_expert_dir_that_acts_like_the_checkpoint(tmp_path):
+    import numpy as np
+    import pytest
+    from dataclasses import replace
+
+    from chunkrl.envs import make_env
+    from chunkrl.errors import ChunkRLError
+    from chunkrl.experts.expert import load_expert
+    from chunkrl.experts.ppo import preset, ship_run, train_expert
+
+    run, dest = tmp_path / "run", tmp_path / "shipped" / "expert"
+    cfg = replace(preset("pendulum"), hidden=(16, 16), total_timesteps=2048, n_steps=256, eval_episodes=2)
+    train_expert(cfg, run, progress=False, total_timesteps=2048)
+    # An unfinished run (total raised after the fact) ships too, and says so.
+    meta = json.loads((run / "config.json").read_text())
+    meta["config"]["total_timesteps"] = 10_000
+    (run / "config.json").write_text(json.dumps(meta))
+    (dest).mkdir(parents=True)
+    (dest / "stale.txt").write_text("old expert")
+    ref = ship_run(run, dest, episodes=3)
+    assert ref["expert"]["episodes"] == 3 and ref["reference"]["episodes"] == 3
+    assert not (dest / "stale.txt").exists()  # replaced whole, not merged
+    assert not list(dest.parent.glob(".expert*"))  # no temporaries left beside it
+    for name in ("model.zip", "actor.safetensors", "critic.safetensors", "reference.json", "config.json"):
+        assert (dest / name).is_file()
+    shipped = json.loads((dest / "shipped.json").read_text())
+    assert shipped["timesteps"] == 2048 and shipped["finished"] is False and shipped["train_segments_wall_s"] > 0
+    assert (dest / "model.zip").stat().st_size < 0.8 * (run / "model.zip").stat().st_size  # no Adam moments
+    env = make_env("pendulum")
+    a, b = load_expert(run, env), load_expert(dest, env)
+    obs = np.random.default_rng(0).uniform(-1, 1, (32, env.observation_space.shape[0])).astype(np.float32)
+    np.testing.assert_array_equal(a.act(obs), b.act(obs))
+    np.testing.assert_array_equal(a.value(obs), b.value(obs))
+    with pytest.raises(ChunkRLError, match="not a training run"):
+        ship_run(tmp_path / "nothing", tmp_path / "x", episodes=1)

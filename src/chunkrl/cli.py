@@ -43,6 +43,20 @@ def cmd_train_expert(args) -> int:
     return 0
 
 
+def cmd_ship_expert(args) -> int:
+    from chunkrl.envs import task_spec
+    from chunkrl.experts.ppo import ship_run
+    from chunkrl.shipped import SHIPPED
+
+    task_spec(args.task)
+    dest = Path(args.dest) if args.dest else SHIPPED / args.task / "expert"
+    ref = ship_run(Path(args.run), dest, args.episodes)
+    e, r = ref["expert"], ref["reference"]
+    print(f"shipped {args.run} -> {dest}: expert {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "
+          f"{e['episodes']} episodes; reference ({ref['reference_policy']}) {r['mean']:.1f} +- {r['stderr']:.1f}")
+    return 0
+
+
 def cmd_evaluate(args) -> int:
     from chunkrl.envs import make_env
     from chunkrl.evaluation.evaluate import run_episodes, write_eval
@@ -254,6 +268,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train on rewards scaled by the running return std (V_o is scaled back on load)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_train_expert)
+
+    se = sub.add_parser("ship-expert", help="make a training run's latest checkpoint the task's shipped expert",
+                        description="Copy a PPO run's latest checkpoint (policy only), its networks and a fresh "
+                                    "reference evaluation into the package's shipped expert for the task.")
+    se.add_argument("--task", required=True, help=f"task name ({tasks})")
+    se.add_argument("--run", required=True, help="train-expert run directory")
+    se.add_argument("--episodes", type=_positive_int, default=20, help="reference episodes (expert and random)")
+    se.add_argument("--dest", help="expert directory to write (default: the package's shipped/TASK/expert)")
+    se.set_defaults(func=cmd_ship_expert)
 
     e = sub.add_parser("evaluate", help="evaluate a policy with an executor; writes OUT/eval.json",
                        description="Evaluate a policy for N seeded episodes and write OUT/eval.json.")

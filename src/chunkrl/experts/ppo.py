@@ -322,6 +322,77 @@ def write_reference(out: Path, task: str, episodes: int, seed: int = 10_000) -> 
     return body
 
 
+def ship_run(run: Path, dest: Path, episodes: int) -> dict:
+    """Make the latest checkpoint of a training run (finished or not) an expert directory.
+
+    ``dest`` gets the policy as ``model.zip`` without the optimiser's moments (a third of
+    the checkpoint's size: inference never needs them), the actor and critic safetensors,
+    the run's config and curriculum state, ``reference.json`` from a fresh evaluation
+    (``episodes`` episodes of the expert and of uniform random actions) and
+    ``shipped.json`` saying which checkpoint this is and whether the run had finished. It
+    is built beside ``dest`` and swapped in whole, so a failure leaves the old one.
+    """
+    import shutil
+    import tempfile
+
+    from stable_baselines3 import PPO
+
+    from chunkrl.nets import atomic_write_json
+
+    run, dest = Path(run), Path(dest)
+    ckpt = run / "model.zip"
+    if not ckpt.is_file() or not (run / "config.json").is_file():
+        raise ChunkRLError(f"{run} is not a training run (needs model.zip and config.json)")
+    meta = json.loads((run / "config.json").read_text())
+    if meta.get("kind") != "ppo-expert":
+        raise ChunkRLError(f"{run} is not a PPO expert run (config kind {meta.get('kind')!r})")
+    saved = meta["config"]
+    saved["hidden"] = tuple(saved["hidden"])
+    cfg = PPOExpertConfig(**saved)
+    model = PPO.load(ckpt, device="cpu")
+    pol = model.policy
+    pol.optimizer = pol.optimizer_class(pol.parameters(), lr=model.lr_schedule(1.0), **pol.optimizer_kwargs)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=dest.parent, prefix=f".{dest.name}."))
+    os.chmod(tmp, 0o755)  # mkdtemp's 0700 would be the shipped directory's mode
+    try:
+        model.save(tmp / "model.zip")
+        export_networks(model, tmp, cfg)
+        for name in ("config.json", "curriculum.json", "train_log.jsonl"):
+            if (run / name).is_file():
+                shutil.copy2(run / name, tmp / name)
+        ref = write_reference(tmp, cfg.task, episodes)
+        log = [json.loads(x) for x in (run / "train_log.jsonl").read_text().splitlines()] \
+            if (run / "train_log.jsonl").is_file() else []
+        level = json.loads((run / "curriculum.json").read_text())["level"] if (run / "curriculum.json").is_file() else None
+        atomic_write_json(tmp / "shipped.json", {
+            "from_run": str(run), "timesteps": int(model.num_timesteps),
+            "total_timesteps": cfg.total_timesteps, "finished": model.num_timesteps >= cfg.total_timesteps,
+            "curriculum_level": level, "train_segments_wall_s": _segments_wall(log),
+            "checkpoint_mtime": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(ckpt.stat().st_mtime))})
+        old = dest.with_name(f".{dest.name}.old")
+        if dest.exists():
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(dest, old)
+        os.replace(tmp, dest)
+        shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return ref
+
+
+def _segments_wall(log: list[dict]) -> float:
+    """Wall seconds over a run's (re)starts: train_log's wall_s restarts from 0 at each resume."""
+    total, last = 0.0, 0.0
+    for rec in log:
+        w = rec.get("wall_s") or 0.0
+        if w < last:
+            total += last
+        last = w
+    return total + last
+
+
 def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress: bool = True,
                  total_timesteps: int | None = None) -> dict:
     """Train (or resume) a PPO expert into ``out``; returns the reference evaluation.
