@@ -37,15 +37,28 @@ class AllstepsExtractor(torch.nn.Module):
         self.policy_net = trunk(lambda i: torch.nn.Softsign() if i < SOFTSIGN_LAYERS else torch.nn.ReLU())
         self.value_net = trunk(lambda i: torch.nn.ReLU())
         self.latent_dim_pi = self.latent_dim_vf = hidden[-1]
+        self.critic_bf16 = False
+        """Run the critic trunk's matmuls in bfloat16 (CPU autocast; weights, gradients and
+        the output stay float32). A run-time setting (PPOExpertConfig.critic_bf16), not
+        saved with the weights. Why the critic only: on this machine's AMX cores the
+        humanoid's two 5 x 256 nets train 2.4x faster per minibatch of 1000 in bf16 (21.8 ->
+        9.2 ms, 2 threads), but bf16 moves the actor's log-probabilities by 0.072 (std,
+        action std 0.12), enough to push 1.1 % of PPO ratios past the clip range before
+        any update; the critic's values move by 0.67 (std) against a spread of 15 and a
+        fit residual of ~2.6 (explained variance 0.97)."""
 
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.policy_net(features), self.value_net(features)
+        return self.policy_net(features), self.forward_critic(features)
 
     def forward_actor(self, features: torch.Tensor) -> torch.Tensor:
         return self.policy_net(features)
 
     def forward_critic(self, features: torch.Tensor) -> torch.Tensor:
-        return self.value_net(features)
+        if not self.critic_bf16:
+            return self.value_net(features)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            latent = self.value_net(features)
+        return latent.float()
 
 
 class AllstepsPolicy(ActorCriticPolicy):
