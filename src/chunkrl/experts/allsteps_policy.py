@@ -45,7 +45,9 @@ class AllstepsExtractor(torch.nn.Module):
         9.2 ms, 2 threads), but bf16 moves the actor's log-probabilities by 0.072 (std,
         action std 0.12), enough to push 1.1 % of PPO ratios past the clip range before
         any update; the critic's values move by 0.67 (std) against a spread of 15 and a
-        fit residual of ~2.6 (explained variance 0.97)."""
+        fit residual of ~2.6 (explained variance 0.97). Measured in SB3's PPO update of the
+        humanoid (2 threads): 26.2 -> 20.2 ms per minibatch (the actor's float32 backward
+        is most of what is left); in the training log the update's median went 9.9 -> 9.3 s."""
 
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.policy_net(features), self.forward_critic(features)
