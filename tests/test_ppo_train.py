@@ -81,7 +81,7 @@ def test_humanoid_preset_carries_the_allsteps_ppo_settings():
     assert (cfg.log_std_init, cfg.gamma, cfg.gae_lambda, cfg.batch_size, cfg.n_epochs) == (-1.5, 0.99, 0.95, 1000, 10)
     assert cfg.hidden == (256,) * 5 and cfg.lr_min == 3e-5 and cfg.learning_rate == 3e-4
     assert cfg.actor == "allsteps" and cfg.n_envs * cfg.n_steps == 40_000 and cfg.lr_decay_per_update == 0.99
-    assert cfg.critic_bf16
+    assert cfg.bf16_trunks
 
 
 def test_allsteps_actor_bounds_the_mean_and_survives_save_and_load(tmp_path):
@@ -94,7 +94,7 @@ def test_allsteps_actor_bounds_the_mean_and_survives_save_and_load(tmp_path):
     from chunkrl.experts.ppo import preset, train_expert
 
     cfg = replace(preset("pendulum"), hidden=(16,) * 5, actor="allsteps", total_timesteps=1024, n_steps=256,
-                  checkpoint_every=512, eval_episodes=2, use_sde=False, log_std_init=-1.5, critic_bf16=True)
+                  checkpoint_every=512, eval_episodes=2, use_sde=False, log_std_init=-1.5, bf16_trunks=True)
     train_expert(cfg, tmp_path / "run", progress=False)
     model = PPO.load(tmp_path / "run" / "model.zip", device="cpu")
     pol = model.policy
@@ -118,23 +118,31 @@ def test_allsteps_actor_bounds_the_mean_and_survives_save_and_load(tmp_path):
     assert (tmp_path / "run" / "actor.safetensors").exists()
 
 
-def test_bf16_critic_stays_close_to_float32_and_trains():
+def test_bf16_trunks_stay_close_to_float32_train_and_do_not_depend_on_the_batch():
     import torch
 
     from chunkrl.experts.allsteps_policy import AllstepsExtractor
 
     torch.manual_seed(0)
     ex = AllstepsExtractor(60, (256,) * 5)
-    x = torch.randn(512, 60)
+    x = torch.randn(1000, 60)
     ref_pi, ref_vf = ex(x)
-    ex.critic_bf16 = True
+    ex.bf16 = True
     pi, vf = ex(x)
-    assert vf.dtype == torch.float32 and pi.dtype == torch.float32
-    assert torch.equal(pi, ref_pi)  # the actor is untouched
-    assert not torch.equal(vf, ref_vf)  # the switch really changes the arithmetic ...
-    assert (vf - ref_vf).abs().max() < 0.05 * ref_vf.abs().max()  # ... by bf16's rounding only
-    vf.sum().backward()
-    grads = [p.grad for p in ex.value_net.parameters()]
+    for out, ref in ((pi, ref_pi), (vf, ref_vf)):
+        assert out.dtype == torch.float32
+        assert not torch.equal(out, ref)  # the switch really changes the arithmetic ...
+        assert (out - ref).abs().max() < 0.05 * ref.abs().max()  # ... by bf16's rounding only
+    # PPO's ratios start at 1 only if a row's value does not depend on its batch (collection
+    # runs batches of n_envs, the update shuffled minibatches).
+    with torch.no_grad():
+        small = torch.cat([ex.forward_actor(x[i:i + 100]) for i in range(0, 1000, 100)])
+        perm = torch.randperm(1000)
+        shuffled = torch.empty_like(small)
+        shuffled[perm] = ex.forward_actor(x[perm])
+    assert torch.equal(small, pi.detach()) and torch.equal(shuffled, pi.detach())
+    (pi.sum() + vf.sum()).backward()
+    grads = [p.grad for p in ex.parameters()]
     assert all(g is not None and g.dtype == torch.float32 and torch.isfinite(g).all() for g in grads)
     assert all(p.dtype == torch.float32 for p in ex.parameters())
 

@@ -37,30 +37,37 @@ class AllstepsExtractor(torch.nn.Module):
         self.policy_net = trunk(lambda i: torch.nn.Softsign() if i < SOFTSIGN_LAYERS else torch.nn.ReLU())
         self.value_net = trunk(lambda i: torch.nn.ReLU())
         self.latent_dim_pi = self.latent_dim_vf = hidden[-1]
-        self.critic_bf16 = False
-        """Run the critic trunk's matmuls in bfloat16 (CPU autocast; weights, gradients and
-        the output stay float32). A run-time setting (PPOExpertConfig.critic_bf16), not
-        saved with the weights. Why the critic only: on this machine's AMX cores the
-        humanoid's two 5 x 256 nets train 2.4x faster per minibatch of 1000 in bf16 (21.8 ->
-        9.2 ms, 2 threads), but bf16 moves the actor's log-probabilities by 0.072 (std,
-        action std 0.12), enough to push 1.1 % of PPO ratios past the clip range before
-        any update; the critic's values move by 0.67 (std) against a spread of 15 and a
-        fit residual of ~2.6 (explained variance 0.97). Measured in SB3's PPO update of the
-        humanoid (2 threads): 26.2 -> 20.2 ms per minibatch (the actor's float32 backward
-        is most of what is left); in the training log the update's median went 9.9 -> 9.3 s."""
+        self.bf16 = False
+        """Run both trunks' matmuls in bfloat16 (CPU autocast; weights, gradients, the action
+        and value heads and the outputs stay float32). A run-time setting
+        (PPOExpertConfig.bf16_trunks), not saved with the weights. Why it is sound for PPO:
+        a row's bf16 result does not depend on the batch it is computed in (measured: batch
+        100 at collection vs shuffled minibatches of 1000 in the update, 1 or 2 threads: max
+        difference 0.0), so the log-probabilities stored at collection equal the update's at
+        the start, and every PPO ratio starts at exactly 1 (against float32 log-probs bf16's
+        shift, 0.072 std at action std 0.12, would have pushed 1.1 % of the ratios past the
+        clip range before any step). The policy-gradient through the bf16 actor trunk points
+        where float32's does (cosine 0.997, norm ratio 1.002 on a minibatch of 1000). The
+        float32 networks (export, deterministic evaluation) act within ~0.002 of it.
+        Speed, humanoid 5 x 256 nets, minibatch 1000, this machine's AMX cores: 21.8 -> 9.2
+        ms per step of both nets (2 threads); critic only, in SB3's full update: 26.2 -> 20.2
+        ms per minibatch."""
 
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.policy_net(features), self.forward_critic(features)
+        return self.forward_actor(features), self.forward_critic(features)
+
+    def _run(self, trunk: torch.nn.Module, features: torch.Tensor) -> torch.Tensor:
+        if not self.bf16:
+            return trunk(features)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            latent = trunk(features)
+        return latent.float()
 
     def forward_actor(self, features: torch.Tensor) -> torch.Tensor:
-        return self.policy_net(features)
+        return self._run(self.policy_net, features)
 
     def forward_critic(self, features: torch.Tensor) -> torch.Tensor:
-        if not self.critic_bf16:
-            return self.value_net(features)
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            latent = self.value_net(features)
-        return latent.float()
+        return self._run(self.value_net, features)
 
 
 class AllstepsPolicy(ActorCriticPolicy):

@@ -66,8 +66,8 @@ class PPOExpertConfig:
     update_threads: int = 1
     """torch threads during the PPO update (collection always uses 1). Humanoid 5 x 256 nets,
     minibatch 1024: 34.2 ms per step on one thread, 20.8 ms on two (this machine, idle)."""
-    critic_bf16: bool = False
-    """actor="allsteps" only: the critic trunk in bfloat16 autocast (see AllstepsExtractor.critic_bf16)."""
+    bf16_trunks: bool = False
+    """actor="allsteps" only: actor and critic trunks in bfloat16 autocast (see AllstepsExtractor.bf16)."""
     clip_range: float = 0.2
     ent_coef: float = 0.0
     vf_coef: float = 0.5
@@ -84,8 +84,8 @@ class PPOExpertConfig:
     def __post_init__(self):
         if self.actor not in ("mlp", "allsteps"):
             raise ValueError(f"actor must be 'mlp' or 'allsteps', got {self.actor!r}")
-        if self.critic_bf16 and self.actor != "allsteps":
-            raise ValueError("critic_bf16 needs actor='allsteps'")
+        if self.bf16_trunks and self.actor != "allsteps":
+            raise ValueError("bf16_trunks needs actor='allsteps'")
         if self.total_timesteps < 1 or self.n_envs < 1 or self.checkpoint_every < 1:
             raise ValueError("total_timesteps, n_envs and checkpoint_every must be >= 1")
         if not 0 < self.gamma <= 1:
@@ -115,7 +115,7 @@ PRESETS: dict[str, PPOExpertConfig] = {
         lr_decay_per_update=0.99, lr_min=3e-5,
         adam_eps=1e-5, max_grad_norm=2.0, ent_coef=0.0, vf_coef=1.0,
         log_std_init=-1.5, curriculum=True, stall_steps=120, checkpoint_every=200_000, eval_episodes=20,
-        update_threads=2, critic_bf16=True),
+        update_threads=2, bf16_trunks=True),
     "pointmass": PPOExpertConfig(
         task="pointmass", hidden=(256, 256, 256), total_timesteps=2_000_000, n_envs=8, n_steps=1024,
         batch_size=512, gamma=0.995, gae_lambda=0.95, learning_rate=3e-4, lr_decay=True, log_std_init=-1.0),
@@ -243,7 +243,7 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
                 "previous_update_s": self._update_s,
             }
             rec["update_threads"] = self._threads.choose()
-            rec["critic_bf16"] = cfg.critic_bf16
+            rec["bf16_trunks"] = cfg.bf16_trunks
             self._t_update = now
             torch.set_num_threads(rec["update_threads"])
             with open(out / "train_log.jsonl", "a") as f:
@@ -462,7 +462,7 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
         with torch.no_grad():
             head.bias.copy_(torch.as_tensor(centre, dtype=torch.float32))
     if cfg.actor == "allsteps":
-        model.policy.mlp_extractor.critic_bf16 = cfg.critic_bf16  # run-time, not in the checkpoint
+        model.policy.mlp_extractor.bf16 = cfg.bf16_trunks  # run-time, not in the checkpoint
     # SB3's CSV writer truncates its file, so each (re)start logs to its own segment.
     segment = len(list((out / "sb3_log").glob("segment-*"))) if (out / "sb3_log").exists() else 0
     model.set_logger(configure(str(out / "sb3_log" / f"segment-{segment}"), ["csv"]))
