@@ -79,3 +79,17 @@ def test_evaluate_shipped_expert_writes_eval_json(tmp_path):
     # normalised value recomputed from its parts
     n = ev["normalization"]
     assert ev["normalized_mean"] == pytest.approx((ev["mean"] - n["reference_return"]) / (n["expert_return"] - n["reference_return"]))
+
+
+def test_evaluate_humanoid_without_policy_runs_the_shipped_expert(tmp_path):
+    from chunkrl.shipped import shipped_expert_dir
+
+    shipped = json.loads((shipped_expert_dir("humanoid") / "shipped.json").read_text())
+    assert shipped["timesteps"] > 0 and isinstance(shipped["finished"], bool)
+    assert main(["evaluate", "--task", "humanoid", "--episodes", "2", "--out", str(tmp_path)]) == 0
+    ev = json.loads((tmp_path / "eval.json").read_text())
+    assert ev["episodes"] == 2 and ev["control_hz"] == pytest.approx(60.0)
+    # normalised against the shipped reference.json (expert and uniform random actions)
+    n = ev["normalization"]
+    assert n["expert_return"] > n["reference_return"]
+    assert ev["normalized_mean"] == pytest.approx((ev["mean"] - n["reference_return"]) / (n["expert_return"] - n["reference_return"]))
