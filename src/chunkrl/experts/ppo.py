@@ -327,6 +327,16 @@ def write_reference(out: Path, task: str, episodes: int, seed: int = 10_000) -> 
     return body
 
 
+def read_run_config(run: Path) -> PPOExpertConfig:
+    """The resolved config a train-expert run saved in its config.json."""
+    meta = json.loads((Path(run) / "config.json").read_text())
+    if meta.get("kind") != "ppo-expert":
+        raise ChunkRLError(f"{run} is not a PPO expert run (config kind {meta.get('kind')!r})")
+    saved = meta["config"]
+    saved["hidden"] = tuple(saved["hidden"])
+    return PPOExpertConfig(**saved)
+
+
 def ship_run(run: Path, dest: Path, episodes: int) -> dict:
     """Make the latest checkpoint of a training run (finished or not) an expert directory.
 
@@ -348,12 +358,7 @@ def ship_run(run: Path, dest: Path, episodes: int) -> dict:
     ckpt = run / "model.zip"
     if not ckpt.is_file() or not (run / "config.json").is_file():
         raise ChunkRLError(f"{run} is not a training run (needs model.zip and config.json)")
-    meta = json.loads((run / "config.json").read_text())
-    if meta.get("kind") != "ppo-expert":
-        raise ChunkRLError(f"{run} is not a PPO expert run (config kind {meta.get('kind')!r})")
-    saved = meta["config"]
-    saved["hidden"] = tuple(saved["hidden"])
-    cfg = PPOExpertConfig(**saved)
+    cfg = read_run_config(run)
     model = PPO.load(ckpt, device="cpu")
     pol = model.policy
     pol.optimizer = pol.optimizer_class(pol.parameters(), lr=model.lr_schedule(1.0), **pol.optimizer_kwargs)
@@ -410,9 +415,7 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
     out = Path(out)
     resuming = prepare_out(out, resume)
     if resuming:
-        saved = json.loads((out / "config.json").read_text())["config"]
-        saved["hidden"] = tuple(saved["hidden"])
-        cfg = PPOExpertConfig(**saved)
+        cfg = read_run_config(out)
         if total_timesteps is not None and total_timesteps != cfg.total_timesteps:
             cfg = replace(cfg, total_timesteps=total_timesteps)
             write_config(out, cfg, kind="ppo-expert", extended=True)
