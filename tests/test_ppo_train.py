@@ -189,9 +189,17 @@ def test_reward_normalised_expert_gives_v_o_in_return_units(tmp_path):
     obs = np.stack([env.reset(seed=s)[0] for s in range(4)]).astype(np.float32)
     raw = load_sb3(tmp_path / "e" / "model.zip", env).value(obs)
     np.testing.assert_allclose(load_expert(tmp_path / "e", env).value(obs), scale * raw, rtol=1e-5)
-    # and the run resumes with its return statistics
+    # and the run resumes with its return statistics; extending the budget keeps the run's history
+    meta = json.loads((tmp_path / "e" / "config.json").read_text())
+    first = {"from_timesteps": 1024, "why": "an earlier hand-recorded change"}
+    (tmp_path / "e" / "config.json").write_text(json.dumps({**meta, "changed": [first]}))
     train_expert(replace(cfg, total_timesteps=3072), tmp_path / "e", resume=True, progress=False, total_timesteps=3072)
     assert json.loads((tmp_path / "e" / "value_scale.json").read_text())["value_scale"] != scale
+    after = json.loads((tmp_path / "e" / "config.json").read_text())
+    assert after["config"]["total_timesteps"] == 3072 and after["kind"] == "ppo-expert"
+    assert after["created"] == {"git_commit": meta["git_commit"], "written_at": meta["written_at"]}
+    assert after["changed"][0] == first
+    assert after["changed"][1]["from_timesteps"] == 2048 and after["changed"][1]["total_timesteps"] == [2048, 3072]
 
 
 def test_ship_run_makes_a_smaller_expert_dir_that_acts_like_the_checkpoint(tmp_path):

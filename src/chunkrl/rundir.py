@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import subprocess
 import time
 from pathlib import Path
@@ -40,3 +41,19 @@ def write_config(out: Path, config, **extra) -> None:
     atomic_write_json(Path(out) / "config.json", {
         "config": body, "git_commit": git_commit(),
         "written_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **extra})
+
+
+def record_change(out: Path, config, from_timesteps: int, **change) -> None:
+    """Rewrite a run's config.json for a changed setting, keeping its history.
+
+    The old file's extra keys stay, and ``changed`` gains one entry saying what changed,
+    from which step and under which commit -- so a run resumed with a new budget still
+    says how it was made (the first rewrite lost its hand-written ``changed`` list).
+    """
+    path = Path(out) / "config.json"
+    old = json.loads(path.read_text())
+    meta = {k: v for k, v in old.items() if k not in ("config", "git_commit", "written_at", "changed")}
+    meta.setdefault("created", {"git_commit": old.get("git_commit"), "written_at": old.get("written_at")})
+    entry = {"from_timesteps": int(from_timesteps), **change,
+             "git_commit": git_commit(), "at": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    write_config(out, config, **meta, changed=[*old.get("changed", []), entry])

@@ -19,7 +19,7 @@ import torch
 
 from chunkrl.envs import make_env
 from chunkrl.errors import ChunkRLError
-from chunkrl.rundir import prepare_out, write_config
+from chunkrl.rundir import prepare_out, record_change, write_config
 
 
 @dataclass(frozen=True)
@@ -414,11 +414,12 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
 
     out = Path(out)
     resuming = prepare_out(out, resume)
+    budget_change = None
     if resuming:
         cfg = read_run_config(out)
         if total_timesteps is not None and total_timesteps != cfg.total_timesteps:
+            budget_change = {"total_timesteps": [cfg.total_timesteps, total_timesteps]}
             cfg = replace(cfg, total_timesteps=total_timesteps)
-            write_config(out, cfg, kind="ppo-expert", extended=True)
     else:
         if total_timesteps is not None:
             cfg = replace(cfg, total_timesteps=total_timesteps)
@@ -469,6 +470,8 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
     # SB3's CSV writer truncates its file, so each (re)start logs to its own segment.
     segment = len(list((out / "sb3_log").glob("segment-*"))) if (out / "sb3_log").exists() else 0
     model.set_logger(configure(str(out / "sb3_log" / f"segment-{segment}"), ["csv"]))
+    if budget_change:  # recorded once the checkpoint says from which step
+        record_change(out, cfg, model.num_timesteps, **budget_change)
     remaining = cfg.total_timesteps - model.num_timesteps
     t0 = time.time()
     if remaining > 0:
