@@ -141,3 +141,100 @@ def test_cli_distill_with_foreign_gym_id_and_sb3_zip(tmp_path):
                  "--eval-episodes", "1", "--final-episodes", "1", "--out", str(tmp_path / "o"), "--quiet"]) == 0
     ev = json.loads((tmp_path / "o" / "eval.json").read_text())
     assert ev["env_id"] == "MountainCarContinuous-v0" and "normalized_mean" not in ev
+
+
+class _Killed(Exception):
+    pass
+
+
+def _kill_after(iteration):
+    def progress(rec):
+        if rec["iteration"] == iteration:
+            raise _Killed  # like a kill right after the iteration's checkpoint
+    return progress
+
+
+_TIMING = ("collect_s", "train_s", "eval_s", "wall_s")
+
+
+@pytest.mark.parametrize("learner", ["rbcss", "dagger"])
+def test_a_killed_distillation_resumes_to_the_same_weights_and_log(expert, tmp_path, learner):
+    from chunkrl.learners.distill import CHECKPOINT
+
+    cfg = DistillConfig(H=3, learner=learner, iterations=4, steps_per_iteration=150, demo_steps=100, max_updates=20,
+                        eval_episodes=1, early_stop=False, freeze_iterations=1)
+    whole, recs = distill(cfg, expert, lambda: make_env("pendulum"), tmp_path / "whole")
+    with pytest.raises(_Killed):  # killed after iteration 2: the collection ends mid-episode there
+        distill(cfg, expert, lambda: make_env("pendulum"), tmp_path / "cut", progress=_kill_after(2))
+    assert len((tmp_path / "cut" / "log.jsonl").read_text().splitlines()) == 2
+    assert (tmp_path / "cut" / CHECKPOINT).is_file()
+    resumed, recs2 = distill(cfg, expert, lambda: make_env("pendulum"), tmp_path / "cut", resume=True)
+    for (k, x), y in zip(whole.state_dict().items(), resumed.state_dict().values()):
+        assert torch.equal(x, y), k
+    strip = lambda rs: [{k: v for k, v in r.items() if k not in _TIMING} for r in rs]
+    assert [r["iteration"] for r in recs2] == [1, 2, 3, 4]
+    assert strip(recs2) == strip(recs)
+    logged = [json.loads(line) for line in (tmp_path / "cut" / "log.jsonl").read_text().splitlines()]
+    assert strip(logged) == strip(recs)
+    assert recs2[-1]["wall_s"] >= recs2[1]["wall_s"]  # wall time goes on from the checkpoint's
+
+
+def test_cli_distill_resume_finishes_the_run_with_its_saved_settings(tmp_path, capsys):
+    from chunkrl.learners.distill import CHECKPOINT
+    from chunkrl.learners.run import run_distill
+
+    out = tmp_path / "d"
+    cfg = DistillConfig(H=2, iterations=3, steps_per_iteration=100, demo_steps=100, max_updates=10, eval_episodes=1,
+                        early_stop=False)
+    with pytest.raises(_Killed):
+        run_distill(cfg, out, "pendulum", None, shipped_expert_dir("pendulum"), 2, progress=_kill_after(1))
+    assert not (out / "eval.json").exists()
+    # the run's own H, iterations and expert win; nothing needs repeating on the command line
+    assert main(["distill", "--out", str(out), "--resume", "--final-episodes", "2", "--quiet"]) == 0
+    assert "resuming" in capsys.readouterr().out
+    ev = json.loads((out / "eval.json").read_text())
+    assert ev["H"] == 2 and ev["iterations_run"] == 3 and ev["env_steps"] == 300
+    assert not (out / CHECKPOINT).exists()  # finished: the loop state is dropped, the policy kept
+    assert len((out / "log.jsonl").read_text().splitlines()) == 3
+    assert main(["distill", "--out", str(out), "--resume", "--quiet"]) == 0  # finished: reports, changes nothing
+    assert json.loads((out / "eval.json").read_text()) == ev
+    # no run and no H: a one-line error
+    assert main(["distill", "--out", str(tmp_path / "none"), "--resume"]) == 2
+    assert "needs --H" in capsys.readouterr().err
+
+
+def test_a_corrupt_distill_checkpoint_is_a_one_line_error(tmp_path, capsys):
+    from chunkrl.learners.distill import CHECKPOINT
+    from chunkrl.learners.run import run_distill
+
+    out = tmp_path / "d"
+    cfg = DistillConfig(H=2, iterations=2, steps_per_iteration=50, demo_steps=50, max_updates=5, eval_episodes=1,
+                        early_stop=False)
+    with pytest.raises(_Killed):
+        run_distill(cfg, out, "pendulum", None, shipped_expert_dir("pendulum"), 1, progress=_kill_after(1))
+    (out / CHECKPOINT).write_bytes(b"not a checkpoint")
+    before = (out / "policy.safetensors").read_bytes()
+    assert main(["distill", "--out", str(out), "--resume", "--quiet"]) == 2
+    assert "cannot read the resume checkpoint" in capsys.readouterr().err
+    assert (out / "policy.safetensors").read_bytes() == before and (out / CHECKPOINT).read_bytes() == b"not a checkpoint"
+
+
+def test_sweep_resumes_an_interrupted_cell_and_sets_aside_one_with_other_settings(tmp_path):
+    from types import SimpleNamespace
+
+    from chunkrl.evaluation.sweep import _resumable
+    from chunkrl.learners.run import run_distill
+
+    expert_dir = shipped_expert_dir("pendulum")
+    cfg = DistillConfig(H=2, iterations=2, steps_per_iteration=50, demo_steps=50, max_updates=5, eval_episodes=1,
+                        early_stop=False)
+    cell = tmp_path / "sweep" / "H2-rbcss"
+    with pytest.raises(_Killed):
+        run_distill(cfg, cell, "pendulum", None, expert_dir, 1, progress=_kill_after(1))
+    assert _resumable(cell, cfg, "pendulum", None, expert_dir) is True
+    assert _resumable(tmp_path / "sweep" / "H3-rbcss", cfg, "pendulum", None, expert_dir) is False  # never started
+    other = DistillConfig(**{**cfg.__dict__, "iterations": 3})
+    assert _resumable(cell, other, "pendulum", None, expert_dir) is False
+    assert not cell.exists()
+    (aside,) = (tmp_path / "sweep").glob("H2-rbcss.stale-*")
+    assert (aside / "log.jsonl").is_file()  # set aside, not deleted

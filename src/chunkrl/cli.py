@@ -105,15 +105,25 @@ def cmd_distill(args) -> int:
     from chunkrl.learners.run import run_distill
     from chunkrl.runtime.build import expert_path_for
 
-    if args.task:
-        task_spec(args.task)
-    cfg = _distill_config(args, args.H, args.learner)
-    expert_path = expert_path_for(args, None)
+    if args.resume and (Path(args.out) / "config.json").is_file():  # the run's own settings win
+        from chunkrl.learners.run import read_distill_run
+
+        cfg, task, env_id, expert_path = read_distill_run(Path(args.out))
+        args.task, args.env_id = task, env_id
+        print(f"resuming {args.out}: H={cfg.H} {cfg.learner} on {task or env_id} from {expert_path}", flush=True)
+    else:
+        if args.H is None or (args.task is None and args.env_id is None):
+            raise ChunkRLError("distill needs --H and --task or --env-id (or --resume with an existing --out)")
+        if args.task:
+            task_spec(args.task)
+        cfg = _distill_config(args, args.H, args.learner)
+        expert_path = expert_path_for(args, None)
     show = (lambda r: print(f"it {r['iteration']:3d} steps {r['env_steps']:7d} D {r['dataset_size']:6d} "
                             f"loss {r['loss']:.4f} eval {r['eval_mean']:9.2f} +- {r['eval_stderr']:6.2f} "
                             f"(expert {r['expert_mean']:.2f} +- {r['expert_stderr']:.2f})", flush=True))
     res = run_distill(cfg, Path(args.out), args.task, args.env_id, expert_path, args.final_episodes,
-                      progress=None if args.quiet else show, reference=_reference_or_none(args.task, expert_path))
+                      progress=None if args.quiet else show, reference=_reference_or_none(args.task, expert_path),
+                      resume=args.resume)
     norm = f" normalised {res['normalized_mean']:.3f} +- {res['normalized_stderr']:.3f}" if "normalized_mean" in res else ""
     print(f"H={cfg.H} {cfg.learner}: return {res['mean']:.2f} +- {res['stderr']:.2f} over {res['episodes']} episodes"
           f"{norm}; expert {res['expert_same_seeds']['mean']:.2f} +- {res['expert_same_seeds']['stderr']:.2f}; "
@@ -244,7 +254,10 @@ def _add_distill_args(d, single: bool) -> None:
     d.add_argument("--final-episodes", type=_positive_int, default=100, help="episodes of the final evaluation")
     d.add_argument("--no-early-stop", action="store_true", help="run all iterations")
     d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--out", required=True, help="output directory (must be new)")
+    d.add_argument("--out", required=True, help="output directory (must be new unless --resume)")
+    if single:  # a sweep always keeps its finished cells and resumes interrupted ones
+        d.add_argument("--resume", action="store_true",
+                       help="continue the run in --out after its last finished iteration, with its saved settings")
     d.add_argument("--quiet", action="store_true", help="no per-iteration lines")
 
 
@@ -301,7 +314,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("distill", help="learn a chunk policy pi^H from an expert (bc, dagger, dass, rbcss)",
                        description="Learn a chunk policy pi^H from a single-step expert; writes OUT/policy.safetensors, "
                                    "log.jsonl, config.json and eval.json.")
-    d.add_argument("--H", type=_positive_int, required=True, help="chunk size")
+    d.add_argument("--H", type=_positive_int, help="chunk size (required unless --resume)")
     d.add_argument("--learner", default="rbcss", choices=["bc", "dagger", "dass", "rbcss"], help="default rbcss")
     _add_distill_args(d, single=True)
     d.set_defaults(func=cmd_distill)
@@ -396,7 +409,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(int(os.environ.get("CHUNKRL_THREADS", "1")))
     parser = build_parser()
     args = parser.parse_args(argv)
-    if getattr(args, "task", None) is None and getattr(args, "env_id", None) is None and args.command in ("evaluate", "distill", "sweep", "fit-value", "rho-sweep", "render"):
+    if getattr(args, "task", None) is None and getattr(args, "env_id", None) is None and args.command in ("evaluate", "sweep", "fit-value", "rho-sweep", "render"):
         parser.error(f"{args.command} needs --task or --env-id")
     try:
         return int(args.func(args) or 0)

@@ -49,6 +49,21 @@ class EnvCursor:
         self._next_seed += 1
         return np.asarray(obs, np.float32)
 
+    def snapshot(self) -> dict:
+        """Everything the cursor's future depends on: the env mid-episode, the seed of the next reset."""
+        from chunkrl.envs.state import get_state
+
+        return {"env": get_state(self.env), "obs": self.obs.copy(), "next_seed": self._next_seed,
+                "env_steps": self.env_steps, "episodes": self.episodes}
+
+    def restore(self, snap: dict) -> None:
+        """Continue from :meth:`snapshot` (on a cursor over a fresh env of the same kind)."""
+        from chunkrl.envs.state import set_state
+
+        set_state(self.env, snap["env"])  # the env was reset by __init__, so wrappers accept steps
+        self.obs = np.asarray(snap["obs"], np.float32).copy()
+        self._next_seed, self.env_steps, self.episodes = snap["next_seed"], snap["env_steps"], snap["episodes"]
+
     def step(self, action: np.ndarray) -> tuple[float, bool]:
         """Apply ``action``; returns (reward, episode_ended). Resets after an episode ends."""
         obs, r, term, trunc, _ = self.env.step(action)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -36,14 +37,12 @@ def run_sweep(args) -> None:
         if (run_dir / "eval.json").is_file():
             print(f"{name}: done already, kept", flush=True)
             continue
-        if run_dir.exists():  # an interrupted run: start it again
-            import shutil
-
-            shutil.rmtree(run_dir)
         cfg = _distill_config(args, H, learner)
         if not boot:
             cfg = replace(cfg, bootstrap=False)
-        res = run_distill(cfg, run_dir, args.task, args.env_id, expert_path, args.final_episodes, reference=reference)
+        resume = _resumable(run_dir, cfg, args.task, args.env_id, expert_path)
+        res = run_distill(cfg, run_dir, args.task, args.env_id, expert_path, args.final_episodes, reference=reference,
+                          resume=resume)
         print(f"{name}: norm {res.get('normalized_mean', float('nan')):.3f} +- {res.get('normalized_stderr', float('nan')):.3f} "
               f"matches {res['matches_expert']} it {res['iterations_run']} {res['wall_s']:.0f}s", flush=True)
     # Action-repeat baseline: the expert queried every H steps, its action held H steps.
@@ -60,6 +59,26 @@ def run_sweep(args) -> None:
 
     for p in plot_sweep(out):
         print(p)
+
+
+def _resumable(run_dir: Path, cfg, task, env_id, expert_path) -> bool:
+    """An interrupted cell goes on where it stopped if it was started with these settings;
+    one started with others is set aside (renamed, not deleted) and the cell starts over."""
+    from chunkrl.learners.run import read_distill_run
+
+    if not run_dir.exists() or not any(run_dir.iterdir()):
+        return False
+    try:
+        same = read_distill_run(run_dir) == (cfg, task, env_id, Path(expert_path).resolve())
+    except ChunkRLError:
+        same = False
+    if same:
+        print(f"{run_dir.name}: interrupted, resuming", flush=True)
+        return True
+    aside = run_dir.with_name(f"{run_dir.name}.stale-{time.strftime('%Y%m%d-%H%M%S')}")
+    run_dir.rename(aside)
+    print(f"{run_dir.name}: interrupted under other settings, moved to {aside.name}; starting over", flush=True)
+    return False
 
 
 def collect_rows(sweep: Path) -> list[dict]:

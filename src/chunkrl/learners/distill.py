@@ -3,13 +3,16 @@
 One loop for BC, DAgger, DASS and RBCSS (thesis §4.2, Algorithm 1); the learners differ
 only in how they collect (``chunkrl.learners.collectors``). Every iteration logs env
 steps, dataset size, loss and the chunk-only evaluation (mean, std err, percentiles) to
-``log.jsonl``, and checkpoints ``policy.safetensors`` atomically. Early stop (§6.2):
+``log.jsonl``, and checkpoints ``policy.safetensors`` and the loop's state atomically
+(a killed run resumes exactly). Early stop (§6.2):
 student mean >= expert mean with standard error <= the expert's.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,7 +22,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from chunkrl.data.chunks import ChunkBuffer
+from chunkrl.data.chunks import ChunkBatch, ChunkBuffer
 from chunkrl.data.rollouts import EnvCursor
 from chunkrl.errors import ChunkRLError
 from chunkrl.evaluation.evaluate import run_episodes
@@ -27,6 +30,7 @@ from chunkrl.evaluation.stats import ReturnStats, matches_expert
 from chunkrl.experts.expert import Expert
 from chunkrl.learners.collectors import COLLECTORS, NOISE_CHOICES, CollectStats, collect_bc, collect_rbcss
 from chunkrl.learners.regression import ChunkRegression
+from chunkrl.nets import atomic_write_bytes
 from chunkrl.policies.chunk_policy import ChunkPolicy
 from chunkrl.runtime.executors import FixedChunkExecutor, SingleStepExecutor
 
@@ -101,9 +105,21 @@ def evaluate_chunk_policy(policy: ChunkPolicy, env: gym.Env, episodes: int, seed
     return run_episodes(env, FixedChunkExecutor(policy.predict_chunk), episodes, seed)
 
 
+CHECKPOINT = "resume.pt"
+"""The loop's full state after each iteration (policy, Adam moments, rng, env mid-episode,
+dataset D, log records): what ``--resume`` continues from. Local only, never shipped (D is
+tens of MB for the humanoid); deleted once the run's final evaluation is written."""
+
+
 def distill(cfg: DistillConfig, expert: Expert, make_env: Callable[[], gym.Env], out: Path | None = None,
-            progress: Callable[[dict], None] | None = None, expert_stats: ReturnStats | None = None) -> tuple[ChunkPolicy, list[dict]]:
-    """Run the loop; returns the final pi^H and the per-iteration log records."""
+            progress: Callable[[dict], None] | None = None, expert_stats: ReturnStats | None = None,
+            resume: bool = False) -> tuple[ChunkPolicy, list[dict]]:
+    """Run the loop; returns the final pi^H and the per-iteration log records.
+
+    With ``out``, every iteration ends with an atomic checkpoint (``CHECKPOINT``); with
+    ``resume`` the loop continues from it, and a run killed after iteration k and resumed
+    gives the same weights and log as one never interrupted (a test checks bit equality).
+    """
     rng = np.random.default_rng(cfg.seed)
     torch.manual_seed(cfg.seed)
     env, eval_env = make_env(), make_env()
@@ -114,13 +130,34 @@ def distill(cfg: DistillConfig, expert: Expert, make_env: Callable[[], gym.Env],
     buffer = ChunkBuffer(cfg.buffer_size)
     stats = CollectStats()
     eval_seed = 1_000_000 + cfg.seed
-    if expert_stats is None:  # the expert on the same evaluation seeds, for the early stop
-        expert_stats = run_episodes(eval_env, SingleStepExecutor(expert.act), cfg.eval_episodes, eval_seed).stats
-    buffer.add(collect_bc(cursor, expert, student, cfg.demo_steps, rng, CollectStats()))  # Alg. 1, line 2
-    collect = COLLECTORS[cfg.learner]
     records: list[dict] = []
-    t0 = time.time()
-    for it in range(1, cfg.iterations + 1):
+    done = False
+    ckpt = None
+    if out is not None:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        ckpt = Path(out) / CHECKPOINT
+    if resume and ckpt is not None and ckpt.is_file():
+        state = _read_checkpoint(ckpt)
+        student.load_state_dict(state["student"])
+        trainer.opt.load_state_dict(state["optimizer"])
+        rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        cursor.restore(state["cursor"])
+        if state["buffer"] is not None:
+            buffer.add(ChunkBatch(*state["buffer"]))
+        stats = CollectStats(**state["stats"])
+        expert_stats = ReturnStats(**state["expert_stats"])
+        records, done = state["records"], state["done"]
+        _write_log(Path(out), records)  # the log says what the checkpoint holds, no more
+    else:
+        if expert_stats is None:  # the expert on the same evaluation seeds, for the early stop
+            expert_stats = run_episodes(eval_env, SingleStepExecutor(expert.act), cfg.eval_episodes, eval_seed).stats
+        buffer.add(collect_bc(cursor, expert, student, cfg.demo_steps, rng, CollectStats()))  # Alg. 1, line 2
+    collect = COLLECTORS[cfg.learner]
+    t0 = time.time() - (records[-1]["wall_s"] if records else 0.0)
+    for it in range(len(records) + 1, cfg.iterations + 1):
+        if done:
+            break
         student.frozen = cfg.bootstrap and it <= cfg.freeze_iterations
         t_collect = time.time()
         if cfg.learner == "rbcss":
@@ -144,13 +181,41 @@ def distill(cfg: DistillConfig, expert: Expert, make_env: Callable[[], gym.Env],
         }
         rec["matches_expert"] = bool(matches_expert(ev, expert_stats))
         records.append(rec)
+        done = cfg.early_stop and rec["matches_expert"]  # §6.2 early stop
         if out is not None:
             student.save(Path(out) / "policy.safetensors")
-            with open(Path(out) / "log.jsonl", "a") as f:
-                f.write(json.dumps(rec) + "\n")
+            _write_checkpoint(ckpt, student, trainer, rng, cursor, buffer, stats, expert_stats, records, done)
+            _write_log(Path(out), records)
         if progress is not None:
             progress(rec)
-        if cfg.early_stop and rec["matches_expert"]:  # §6.2 early stop
-            break
     student.frozen = False
     return student, records
+
+
+def _write_log(out: Path, records: list[dict]) -> None:
+    atomic_write_bytes(out / "log.jsonl", "".join(json.dumps(r) + "\n" for r in records).encode())
+
+
+def _write_checkpoint(path: Path, student, trainer, rng, cursor, buffer, stats, expert_stats, records, done) -> None:
+    state = {
+        "version": 1, "student": student.state_dict(), "optimizer": trainer.opt.state_dict(),
+        "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "cursor": cursor.snapshot(),
+        "buffer": None if buffer.data is None else (buffer.data.obs, buffer.data.actions),
+        "stats": dataclasses.asdict(stats), "expert_stats": dataclasses.asdict(expert_stats),
+        "records": records, "done": done,
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def _read_checkpoint(path: Path) -> dict:
+    try:
+        # Our own file, holding pickled env snapshots and rng states: not weights-only.
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:
+        raise ChunkRLError(f"{path}: cannot read the resume checkpoint ({exc.__class__.__name__}); "
+                           "remove it to start the run over") from None
+    if not isinstance(state, dict) or state.get("version") != 1:
+        raise ChunkRLError(f"{path}: not a chunkrl distill checkpoint")
+    return state

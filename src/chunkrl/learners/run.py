@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from chunkrl.envs import make_env
@@ -9,21 +10,42 @@ from chunkrl.errors import ChunkRLError
 from chunkrl.evaluation.evaluate import run_episodes, write_eval
 from chunkrl.evaluation.stats import matches_expert
 from chunkrl.experts.expert import load_expert
-from chunkrl.learners.distill import DistillConfig, distill, evaluate_chunk_policy
+from chunkrl.learners.distill import CHECKPOINT, DistillConfig, distill, evaluate_chunk_policy
 from chunkrl.rundir import prepare_out, write_config
 from chunkrl.runtime.executors import SingleStepExecutor
 
 
-def run_distill(cfg: DistillConfig, out: Path, task: str | None, env_id: str | None, expert_path: Path,
-                final_episodes: int = 100, progress=None, reference: dict | None = None) -> dict:
+def read_distill_run(out: Path) -> tuple[DistillConfig, str | None, str | None, Path]:
+    """The config, task, env id and expert a distill run saved in its config.json."""
+    path = Path(out) / "config.json"
+    try:
+        meta = json.loads(path.read_text())
+        saved = dict(meta["config"])
+        saved["hidden"] = tuple(saved["hidden"])
+        return DistillConfig(**saved), meta.get("task"), meta.get("env_id"), Path(meta["expert"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ChunkRLError(f"{path}: not a distill run's config ({exc.__class__.__name__})") from None
+
+
+def run_distill(cfg: DistillConfig | None, out: Path, task: str | None, env_id: str | None, expert_path: Path | None,
+                final_episodes: int = 100, progress=None, reference: dict | None = None,
+                resume: bool = False) -> dict:
+    """Distil into ``out`` and evaluate. With ``resume`` an existing run in ``out`` goes on from
+    its last iteration under its own saved config, task and expert (the arguments are ignored)."""
     out = Path(out)
-    if prepare_out(out, resume=False):
-        raise ChunkRLError(f"{out} already holds a run")
+    resuming = prepare_out(out, resume=resume)  # an existing run without resume is an error
+    if resuming:
+        cfg, task, env_id, expert_path = read_distill_run(out)
+        if (out / "eval.json").is_file():  # finished: nothing to continue
+            return json.loads((out / "eval.json").read_text())
+    elif cfg is None or expert_path is None:
+        raise ChunkRLError(f"{out} holds no distill run to resume")
     env_factory = lambda: make_env(task, env_id=env_id)
     env = env_factory()
     expert = load_expert(expert_path, env)
-    write_config(out, cfg, kind="chunk-policy", task=task, env_id=env_id, expert=str(Path(expert_path).resolve()))
-    policy, records = distill(cfg, expert, env_factory, out, progress=progress)
+    if not resuming:
+        write_config(out, cfg, kind="chunk-policy", task=task, env_id=env_id, expert=str(Path(expert_path).resolve()))
+    policy, records = distill(cfg, expert, env_factory, out, progress=progress, resume=resuming)
     final_seed = 2_000_000 + cfg.seed
     ev = evaluate_chunk_policy(policy, env, final_episodes, final_seed)
     ex = run_episodes(env, SingleStepExecutor(expert.act), final_episodes, final_seed)
@@ -38,4 +60,5 @@ def run_distill(cfg: DistillConfig, out: Path, task: str | None, env_id: str | N
         "early_stopped_at": next((r["iteration"] for r in records if r["matches_expert"]), None),
     }
     write_eval(out, summary, extra)
+    (out / CHECKPOINT).unlink(missing_ok=True)  # finished: D and the optimiser state are not needed
     return {**summary, **extra}
