@@ -81,7 +81,50 @@ def test_humanoid_preset_carries_the_allsteps_ppo_settings():
     assert (cfg.log_std_init, cfg.gamma, cfg.gae_lambda, cfg.batch_size, cfg.n_epochs) == (-1.5, 0.99, 0.95, 1000, 10)
     assert cfg.hidden == (256,) * 5 and cfg.lr_min == 3e-5 and cfg.learning_rate == 3e-4
     assert cfg.actor == "allsteps" and cfg.n_envs * cfg.n_steps == 40_000 and cfg.lr_decay_per_update == 0.99
-    assert cfg.bf16_trunks
+    assert cfg.bf16_trunks and cfg.fused_adam
+
+
+def test_fused_adam_takes_the_same_steps_as_the_default(tmp_path, monkeypatch):
+    import copy
+    import json
+
+    import torch
+    from dataclasses import replace
+
+    from stable_baselines3 import PPO
+
+    from chunkrl.experts.ppo import preset, train_expert
+
+    cfg = replace(preset("pendulum"), hidden=(32, 32), total_timesteps=512, n_steps=256, checkpoint_every=512,
+                  eval_episodes=1, fused_adam=True)
+    import torch.optim.adam as adam_module
+
+    calls = []
+    real = adam_module._fused_adam
+    monkeypatch.setattr(adam_module, "_fused_adam", lambda *a, **k: calls.append(1) or real(*a, **k))
+    train_expert(cfg, tmp_path / "run", progress=False)
+    assert len(calls) > 0  # the training's steps went through the fused kernel
+    monkeypatch.undo()
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["config"]["fused_adam"] is True
+    model = PPO.load(tmp_path / "run" / "model.zip", device="cpu")  # with its Adam moments
+    pol, opt = model.policy, model.policy.optimizer
+    params0, state0 = copy.deepcopy(pol.state_dict()), copy.deepcopy(opt.state_dict())
+    g = torch.Generator().manual_seed(0)
+    grads = [[torch.randn(p.shape, generator=g) for p in pol.parameters()] for _ in range(20)]
+    after = {}
+    for fused in (None, True):
+        pol.load_state_dict(params0)
+        opt.load_state_dict(copy.deepcopy(state0))  # load_state_dict aliases the moments it is given
+        for group in opt.param_groups:
+            group["fused"], group["lr"] = fused, 1e-3  # the run's linear schedule ended at lr 0
+        for step in grads:
+            for p, grad in zip(pol.parameters(), step):
+                p.grad = grad.clone()
+            opt.step()
+        after[fused] = copy.deepcopy(pol.state_dict())
+    moved = max((after[None][k] - params0[k]).abs().max() for k in params0 if params0[k].is_floating_point())
+    gap = max((after[None][k] - after[True][k]).abs().max() for k in params0 if params0[k].is_floating_point())
+    assert moved > 1e-3 and gap < 1e-4 * moved  # rounding apart, not a different step
 
 
 def test_allsteps_actor_bounds_the_mean_and_survives_save_and_load(tmp_path):

@@ -68,6 +68,10 @@ class PPOExpertConfig:
     minibatch 1024: 34.2 ms per step on one thread, 20.8 ms on two (this machine, idle)."""
     bf16_trunks: bool = False
     """actor="allsteps" only: actor and critic trunks in bfloat16 autocast (see AllstepsExtractor.bf16)."""
+    fused_adam: bool = False
+    """Adam's single fused CPU kernel instead of its per-parameter loop (same maths: 1.5e-8 apart
+    after 40 steps from the humanoid checkpoint's moments). Humanoid, SB3's update, minibatch 1000,
+    2 threads, alternating 6 x 1 epoch each: 15.3 -> 13.7 ms per minibatch (median)."""
     clip_range: float = 0.2
     ent_coef: float = 0.0
     vf_coef: float = 0.5
@@ -115,7 +119,7 @@ PRESETS: dict[str, PPOExpertConfig] = {
         lr_decay_per_update=0.99, lr_min=3e-5,
         adam_eps=1e-5, max_grad_norm=2.0, ent_coef=0.0, vf_coef=1.0,
         log_std_init=-1.5, curriculum=True, stall_steps=120, checkpoint_every=200_000, eval_episodes=20,
-        update_threads=2, bf16_trunks=True),
+        update_threads=2, bf16_trunks=True, fused_adam=True),
     "pointmass": PPOExpertConfig(
         task="pointmass", hidden=(256, 256, 256), total_timesteps=2_000_000, n_envs=8, n_steps=1024,
         batch_size=512, gamma=0.995, gae_lambda=0.95, learning_rate=3e-4, lr_decay=True, log_std_init=-1.0),
@@ -467,6 +471,9 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
             head.bias.copy_(torch.as_tensor(centre, dtype=torch.float32))
     if cfg.actor == "allsteps":
         model.policy.mlp_extractor.bf16 = cfg.bf16_trunks  # run-time, not in the checkpoint
+    if cfg.fused_adam:  # run-time too: SB3 rebuilds the optimizer from its saved kwargs on load
+        for group in model.policy.optimizer.param_groups:
+            group["fused"], group["foreach"] = True, False
     # SB3's CSV writer truncates its file, so each (re)start logs to its own segment.
     segment = len(list((out / "sb3_log").glob("segment-*"))) if (out / "sb3_log").exists() else 0
     model.set_logger(configure(str(out / "sb3_log" / f"segment-{segment}"), ["csv"]))
