@@ -31,7 +31,7 @@ from chunkrl.experts.expert import Expert
 from chunkrl.learners.collectors import COLLECTORS, NOISE_CHOICES, CollectStats, collect_bc, collect_rbcss
 from chunkrl.learners.regression import ChunkRegression
 from chunkrl.nets import atomic_write_bytes
-from chunkrl.policies.chunk_policy import ChunkPolicy
+from chunkrl.policies.chunk_policy import ChunkPolicy, actor_architecture
 from chunkrl.runtime.executors import FixedChunkExecutor, SingleStepExecutor
 
 LEARNERS = tuple(COLLECTORS)
@@ -95,10 +95,11 @@ def make_student(expert: Expert, cfg: DistillConfig) -> ChunkPolicy:
         if expert.actor is None:
             raise ChunkRLError("bootstrap needs an expert with a torch actor; pass --no-bootstrap")
         return ChunkPolicy.bootstrapped(expert.actor, cfg.H, expert.act_low, expert.act_high)
-    hidden = cfg.hidden
-    if expert.actor is not None:  # the expert's depth and width (thesis ch. 6)
-        hidden = [m.out_features for m in expert.actor.modules() if isinstance(m, torch.nn.Linear)][:-1]
-    return ChunkPolicy(expert.obs_dim, expert.act_dim, cfg.H, hidden, expert.act_low, expert.act_high)
+    if expert.actor is not None:  # the expert's depth, width and activations (thesis ch. 6), fresh weights
+        linears, activations, squash = actor_architecture(expert.actor)
+        return ChunkPolicy(expert.obs_dim, expert.act_dim, cfg.H, [m.out_features for m in linears[:-1]],
+                           expert.act_low, expert.act_high, activations, squash)
+    return ChunkPolicy(expert.obs_dim, expert.act_dim, cfg.H, cfg.hidden, expert.act_low, expert.act_high)
 
 
 def evaluate_chunk_policy(policy: ChunkPolicy, env: gym.Env, episodes: int, seed: int):
