@@ -157,6 +157,17 @@ def _kill_after(iteration):
 _TIMING = ("collect_s", "train_s", "eval_s", "wall_s")
 
 
+def _killed_pendulum_run(out, iterations=2, steps=50, episodes=1):
+    """A small pendulum RBCSS run in ``out``, killed right after its first iteration's checkpoint."""
+    from chunkrl.learners.run import run_distill
+
+    cfg = DistillConfig(H=2, iterations=iterations, steps_per_iteration=steps, demo_steps=steps,
+                        max_updates=max(5, steps // 10), eval_episodes=1, early_stop=False)
+    with pytest.raises(_Killed):
+        run_distill(cfg, out, "pendulum", None, shipped_expert_dir("pendulum"), episodes, progress=_kill_after(1))
+    return cfg
+
+
 @pytest.mark.parametrize("learner", ["rbcss", "dagger"])
 def test_a_killed_distillation_resumes_to_the_same_weights_and_log(expert, tmp_path, learner):
     from chunkrl.learners.distill import CHECKPOINT
@@ -181,13 +192,9 @@ def test_a_killed_distillation_resumes_to_the_same_weights_and_log(expert, tmp_p
 
 def test_cli_distill_resume_finishes_the_run_with_its_saved_settings(tmp_path, capsys):
     from chunkrl.learners.distill import CHECKPOINT
-    from chunkrl.learners.run import run_distill
 
     out = tmp_path / "d"
-    cfg = DistillConfig(H=2, iterations=3, steps_per_iteration=100, demo_steps=100, max_updates=10, eval_episodes=1,
-                        early_stop=False)
-    with pytest.raises(_Killed):
-        run_distill(cfg, out, "pendulum", None, shipped_expert_dir("pendulum"), 2, progress=_kill_after(1))
+    _killed_pendulum_run(out, iterations=3, steps=100, episodes=2)
     assert not (out / "eval.json").exists()
     # the run's own H, iterations and expert win; nothing needs repeating on the command line
     assert main(["distill", "--out", str(out), "--resume", "--final-episodes", "2", "--quiet"]) == 0
@@ -205,13 +212,9 @@ def test_cli_distill_resume_finishes_the_run_with_its_saved_settings(tmp_path, c
 
 def test_a_corrupt_distill_checkpoint_is_a_one_line_error(tmp_path, capsys):
     from chunkrl.learners.distill import CHECKPOINT
-    from chunkrl.learners.run import run_distill
 
     out = tmp_path / "d"
-    cfg = DistillConfig(H=2, iterations=2, steps_per_iteration=50, demo_steps=50, max_updates=5, eval_episodes=1,
-                        early_stop=False)
-    with pytest.raises(_Killed):
-        run_distill(cfg, out, "pendulum", None, shipped_expert_dir("pendulum"), 1, progress=_kill_after(1))
+    _killed_pendulum_run(out)
     (out / CHECKPOINT).write_bytes(b"not a checkpoint")
     before = (out / "policy.safetensors").read_bytes()
     assert main(["distill", "--out", str(out), "--resume", "--quiet"]) == 2
@@ -220,17 +223,11 @@ def test_a_corrupt_distill_checkpoint_is_a_one_line_error(tmp_path, capsys):
 
 
 def test_sweep_resumes_an_interrupted_cell_and_sets_aside_one_with_other_settings(tmp_path):
-    from types import SimpleNamespace
-
     from chunkrl.evaluation.sweep import _resumable
-    from chunkrl.learners.run import run_distill
 
     expert_dir = shipped_expert_dir("pendulum")
-    cfg = DistillConfig(H=2, iterations=2, steps_per_iteration=50, demo_steps=50, max_updates=5, eval_episodes=1,
-                        early_stop=False)
     cell = tmp_path / "sweep" / "H2-rbcss"
-    with pytest.raises(_Killed):
-        run_distill(cfg, cell, "pendulum", None, expert_dir, 1, progress=_kill_after(1))
+    cfg = _killed_pendulum_run(cell)
     assert _resumable(cell, cfg, "pendulum", None, expert_dir) is True
     assert _resumable(tmp_path / "sweep" / "H3-rbcss", cfg, "pendulum", None, expert_dir) is False  # never started
     other = DistillConfig(**{**cfg.__dict__, "iterations": 3})
