@@ -11,7 +11,7 @@ import chunkrl  # noqa: F401
 from chunkrl.envs import make_env
 from chunkrl.errors import ChunkRLError
 from chunkrl.experts.expert import from_callable, from_torch, load_expert, load_sb3
-from chunkrl.experts.value_fit import ValueFitConfig, discounted_returns, fit_value, module_value_fn
+from chunkrl.experts.value_fit import ValueFitConfig, discounted_returns, fit_value
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +116,7 @@ def test_fit_value_learns_monte_carlo_returns():
     env = ConstantRewardEnv()
     ex = from_callable(lambda o: np.zeros((len(o), 1)), env)
     cfg = ValueFitConfig(gamma=0.9, episodes=3, hidden=(32,), epochs=2000, lr=3e-3, rounds=1)
-    v = module_value_fn(fit_value(ex, env, cfg, np.random.default_rng(0)))
+    v = ex.with_critic(fit_value(ex, env, cfg, np.random.default_rng(0)), cfg.gamma).value
     obs = np.array([[1.0], [0.5], [0.1]], np.float32)
     expect = [(1 - 0.9 ** k) / (1 - 0.9) for k in (10, 5, 1)]
     np.testing.assert_allclose(v(obs), expect, atol=0.15)

@@ -192,6 +192,25 @@ def cmd_quickstart(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    from chunkrl.deploy.export import export_bundle
+    from chunkrl.envs import make_env
+    from chunkrl.runtime.build import expert_path_for, is_chunk_policy_dir
+
+    policy = Path(args.policy)
+    if not is_chunk_policy_dir(policy):
+        raise ChunkRLError(f"{policy} is not a chunk-policy directory (from chunkrl distill)")
+    env = make_env(args.task, env_id=args.env_id) if (args.task or args.env_id) else None
+    try:
+        expert = expert_path_for(args, policy)
+    except ChunkRLError:
+        expert = None  # no expert known: the bundle holds pi^H alone
+    m = export_bundle(Path(args.out), policy, expert, Path(args.value) if args.value else None, env)
+    diffs = ", ".join(f"{k} {v:.1e}" for k, v in m["max_abs_diff_vs_torch"].items())
+    print(f"exported {', '.join(m['files'])} (H = {m['H']}) -> {args.out}; max |onnx - torch|: {diffs}")
+    return 0
+
+
 def cmd_render(args) -> int:
     from chunkrl.envs import make_env
     from chunkrl.evaluation.render import filmstrip, record_frames, write_mp4
@@ -337,6 +356,17 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--episodes", type=_positive_int, default=100, help="evaluation episodes (default 100)")
     q.add_argument("--out", default="runs/quickstart", help="output directory (must be new)")
     q.set_defaults(func=cmd_quickstart)
+
+    x = sub.add_parser("export", help="export pi^H, the expert (pi*, V_o) and V_c to ONNX for the light runtime",
+                       description="Write an ONNX bundle (networks + manifest.json) that chunkrl.deploy.runtime runs "
+                                   "without torch; `evaluate --policy BUNDLE` runs it through onnxruntime.")
+    x.add_argument("--policy", required=True, help="chunk-policy dir (from distill)")
+    x.add_argument("--expert", help="expert (default: the one the policy was distilled from)")
+    x.add_argument("--value", help="chunked-value dir (from fit-value): adds V_c, and V_o if fitted there")
+    x.add_argument("--task", help="task, for probe observations from real resets and a shape check")
+    x.add_argument("--env-id", help="gymnasium id instead of --task")
+    x.add_argument("--out", required=True, help="bundle directory (must be new or empty)")
+    x.set_defaults(func=cmd_export)
 
     f = sub.add_parser("fit-value", help="fit the chunked value V_c^h (Eq. 5.1) for a chunk policy",
                        description="Fit V_c^h, h = 1..H, from pi^H roll-outs with the expert's V_o bootstrap (Eq. 5.1).")

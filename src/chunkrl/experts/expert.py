@@ -42,6 +42,8 @@ class Expert:
     stochastic_fn: StochasticFn | None = None
     value_fn: ValueFn | None = None
     actor: nn.Module | None = None
+    critic: nn.Module | None = None
+    """When present, the torch network with V_o(s) = critic(s) (B, 1): what ONNX export writes."""
     gamma: float = 0.99
     """Discount that V_o was trained with; Eq. 5.1 must use the same."""
     source: str = "callable"
@@ -98,9 +100,22 @@ class Expert:
         return self.value_fn is not None
 
     def with_value(self, value_fn: ValueFn, gamma: float) -> "Expert":
+        """V_o from a function (no network to export)."""
         from dataclasses import replace
 
-        return replace(self, value_fn=value_fn, gamma=gamma)
+        return replace(self, value_fn=value_fn, critic=None, gamma=gamma)
+
+    def with_critic(self, net: nn.Module, gamma: float) -> "Expert":
+        """V_o(s) = net(s): a torch network (B, obs_dim) -> (B, 1)."""
+        from dataclasses import replace
+
+        net.eval()
+
+        def value_fn(obs):
+            with torch.no_grad():
+                return net(torch.as_tensor(obs, dtype=torch.float32)).numpy().reshape(-1)
+
+        return replace(self, value_fn=value_fn, critic=net, gamma=gamma)
 
     def check_env(self, env: gym.Env) -> None:
         """One-line error when this expert's shapes do not fit ``env``."""
@@ -163,13 +178,14 @@ def _sb3_from_model(model, source: str, gamma: float | None = None) -> Expert:
             return model.predict(obs, deterministic=False)[0]
 
     value_fn = None
-    actor = None
+    actor = critic = None
     if isinstance(policy, ActorCriticPolicy):
         def value_fn(obs):
             with torch.no_grad():
                 return policy.predict_values(torch.as_tensor(obs)).numpy().reshape(-1)
 
         actor = _sb3_actor_module(policy)
+        critic = _sb3_critic_module(policy)
     elif hasattr(policy, "critic") and hasattr(policy, "actor"):
         # SAC/TD3 have Q, not V: V_o(s) = min_i Q_i(s, pi(s)) at the deterministic action.
         def value_fn(obs):
@@ -179,7 +195,7 @@ def _sb3_from_model(model, source: str, gamma: float | None = None) -> Expert:
                 qs = policy.critic(o, a)
                 return torch.min(torch.cat(qs, dim=1), dim=1).values.numpy()
 
-    return Expert(obs_dim, act_dim, low, high, det, sto, value_fn, actor,
+    return Expert(obs_dim, act_dim, low, high, det, sto, value_fn, actor, critic,
                   gamma=float(gamma if gamma is not None else getattr(model, "gamma", 0.99)),
                   source=source, meta={"algo": type(model).__name__})
 
@@ -195,6 +211,16 @@ def _sb3_actor_module(policy) -> nn.Module | None:
     if getattr(policy, "squash_output", False):
         return None
     return nn.Sequential(*layers)
+
+
+def _sb3_critic_module(policy) -> nn.Module | None:
+    """value_net trunk + head of an SB3 ActorCriticPolicy as one Sequential: predict_values's maths."""
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    extractor = getattr(policy, "vf_features_extractor", policy.features_extractor)
+    if not isinstance(extractor, FlattenExtractor):
+        return None
+    return nn.Sequential(*policy.mlp_extractor.value_net, policy.value_net)
 
 
 def load_sb3(path: str | Path, env: gym.Env | None = None) -> Expert:
@@ -287,14 +313,29 @@ def load_expert(path: str | Path, env: gym.Env | None = None) -> Expert:
 
             scale = float(json.loads(scale_file.read_text())["value_scale"])
             raw = expert.value
-            expert = expert.with_value(lambda obs: scale * np.asarray(raw(obs)), expert.gamma)
+            if expert.critic is not None:
+                expert = expert.with_critic(_scaled(expert.critic, scale), expert.gamma)
+            else:
+                expert = expert.with_value(lambda obs: scale * np.asarray(raw(obs)), expert.gamma)
         fitted = path / "value.safetensors"
         if not expert.has_value and fitted.is_file():
             from chunkrl.experts.value_fit import load_value
 
-            fn, gamma = load_value(path)
-            expert = expert.with_value(fn, gamma)
+            net, gamma = load_value(path)
+            expert = expert.with_critic(net, gamma)
         return expert
     if path.suffix == ".zip":
         return load_sb3(path, env)
     raise ChunkRLError(f"cannot read an expert from {path}: give an expert directory or an SB3 .zip")
+
+
+def _scaled(net: nn.Module, scale: float) -> nn.Module:
+    """A copy of ``net`` whose last linear layer outputs ``scale`` times as much."""
+    import copy
+
+    out = copy.deepcopy(net)
+    last = [m for m in out.modules() if isinstance(m, nn.Linear)][-1]
+    with torch.no_grad():
+        last.weight.mul_(scale)
+        last.bias.mul_(scale)
+    return out

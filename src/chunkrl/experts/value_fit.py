@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from chunkrl.experts.expert import Expert, ValueFn
+from chunkrl.experts.expert import Expert
 from chunkrl.nets import load_state, mlp, read_meta, save_module
 
 
@@ -100,22 +100,16 @@ def fit_value(expert: Expert, env: gym.Env, cfg: ValueFitConfig, rng: np.random.
     return net
 
 
-def module_value_fn(net: nn.Module) -> ValueFn:
-    def fn(obs):
-        with torch.no_grad():
-            return net(torch.as_tensor(obs, dtype=torch.float32)).numpy().reshape(-1)
-    return fn
-
-
 def save_value(net: nn.Module, out_dir: Path, obs_dim: int, cfg: ValueFitConfig) -> None:
     save_module(net, Path(out_dir) / "value.safetensors",
                 {"obs_dim": obs_dim, "hidden": list(cfg.hidden), "gamma": cfg.gamma})
 
 
-def load_value(out_dir: Path) -> tuple[ValueFn, float]:
+def load_value(out_dir: Path) -> tuple[nn.Module, float]:
+    """The fitted V_o network of ``out_dir/value.safetensors`` and the discount it was fitted with."""
     path = Path(out_dir) / "value.safetensors"
     meta = read_meta(path)
     net = mlp(int(meta["obs_dim"]), meta["hidden"], 1)
     net.load_state_dict(load_state(path))
     net.eval()
-    return module_value_fn(net), float(meta["gamma"])
+    return net, float(meta["gamma"])

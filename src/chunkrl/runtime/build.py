@@ -41,6 +41,8 @@ def build_executor(args, env: gym.Env) -> tuple[Executor, dict]:
         path = Path(args.policy)
         if not path.exists():
             raise ChunkRLError(f"no such policy: {path}")
+        if (path / "manifest.json").is_file():
+            return _bundle_executor(args, env, path)
         if is_chunk_policy_dir(path):
             chunk_dir = path
     if chunk_dir is None:  # a single-step expert
@@ -91,3 +93,24 @@ def build_executor(args, env: gym.Env) -> tuple[Executor, dict]:
         H = args.H or policy.H
         return ActionRepeatExecutor(expert.act, H), {**desc, "executor": "repeat", "H": H, "policy": "expert"}
     raise ChunkRLError(f"unknown executor {args.executor!r}")
+
+
+def _bundle_executor(args, env: gym.Env, path: Path) -> tuple[Executor, dict]:
+    """An exported bundle (chunkrl export) run by the torch-free ONNX runtime."""
+    from chunkrl.deploy.runtime import OnnxBundle
+
+    bundle = OnnxBundle(path)
+    if env.observation_space.shape != (bundle.obs_dim,) or env.action_space.shape != (bundle.act_dim,):
+        raise ChunkRLError(f"bundle {path} has obs/act dims ({bundle.obs_dim}, {bundle.act_dim}); "
+                           f"the env has {env.observation_space.shape}, {env.action_space.shape}")
+    opts = {k: getattr(args, k, None) for k in ("rho", "n_action_steps", "H_max")}
+    opts["scale"] = getattr(args, "scale", None) or "max0"
+    if args.executor in ("adaptive", "variable") and opts["rho"] is None:
+        raise ChunkRLError(f"--executor {args.executor} needs --rho")
+    ex = bundle.executor(args.executor, **opts)
+    desc = {"policy": str(path), "runtime": "onnx", "H": bundle.H, "executor": args.executor}
+    if "expert" in bundle.manifest["sources"]:
+        desc["expert"] = bundle.manifest["sources"]["expert"]  # its reference.json normalises returns
+    if args.executor in ("adaptive", "variable"):
+        desc.update(rho=opts["rho"], H_max=opts["H_max"], scale=opts["scale"])
+    return ex, desc

@@ -27,12 +27,12 @@ def run_fit_value(policy_dir: Path, out: Path, task, env_id, expert_path: Path, 
     if not expert.has_value:
         # No V_o (a callable, TD3 without... or a bare actor): fit it from the expert's own
         # roll-outs (Monte Carlo returns) and keep it beside V_c.
-        from chunkrl.experts.value_fit import ValueFitConfig, fit_value, module_value_fn, save_value
+        from chunkrl.experts.value_fit import ValueFitConfig, fit_value, save_value
 
         vcfg = ValueFitConfig(gamma=expert.gamma)
         net = fit_value(expert, make_env(task, env_id=env_id), vcfg, np.random.default_rng(cfg.seed))
         save_value(net, out, expert.obs_dim, vcfg)
-        expert = expert.with_value(module_value_fn(net), vcfg.gamma)
+        expert = expert.with_critic(net, vcfg.gamma)
     X, Y = collect_targets(env, policy.predict_chunk, expert.gamma, expert.value, cfg.episodes, seed=3_000_000 + cfg.seed,
                            expert_act=expert.act if cfg.target == "paired_regret" else None)
     vc, metrics = fit_chunked_value(X, Y, expert.gamma, cfg)
@@ -49,8 +49,8 @@ def with_fitted_v_o(expert, value_dir: Path):
         return expert
     from chunkrl.experts.value_fit import load_value
 
-    fn, gamma = load_value(Path(value_dir))
-    return expert.with_value(fn, gamma)
+    net, gamma = load_value(Path(value_dir))
+    return expert.with_critic(net, gamma)
 
 
 def make_adaptive(kind: str, expert, policy: ChunkPolicy, vc: ChunkedValue, rho: float, H_max: int | None, scale: str):
