@@ -93,3 +93,18 @@ def test_evaluate_humanoid_without_policy_runs_the_shipped_expert(tmp_path):
     n = ev["normalization"]
     assert n["expert_return"] > n["reference_return"]
     assert ev["normalized_mean"] == pytest.approx((ev["mean"] - n["reference_return"]) / (n["expert_return"] - n["reference_return"]))
+
+
+def test_render_humanoid_writes_an_mp4_and_a_filmstrip(tmp_path):
+    import imageio.v2 as imageio
+    import numpy as np
+
+    from chunkrl.cli import main
+
+    assert main(["render", "--task", "humanoid", "--steps", "12", "--out", str(tmp_path / "h.mp4")]) == 0
+    video = imageio.get_reader(str(tmp_path / "h.mp4"), "ffmpeg")
+    frame = video.get_data(0)
+    assert video.count_frames() == 12 and frame.shape == (360, 480, 3) and frame.std() > 5
+    assert main(["render", "--task", "humanoid", "--steps", "12", "--out", str(tmp_path / "h.png")]) == 0
+    assert (tmp_path / "h.png").stat().st_size > 10_000
+    assert main(["render", "--task", "humanoid", "--steps", "12", "--out", str(tmp_path / "h.png")]) == 2  # no overwrite
