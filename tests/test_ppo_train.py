@@ -280,3 +280,25 @@ def test_ship_run_makes_a_smaller_expert_dir_that_acts_like_the_checkpoint(tmp_p
     np.testing.assert_array_equal(a.value(obs), b.value(obs))
     with pytest.raises(ChunkRLError, match="not a training run"):
         ship_run(tmp_path / "nothing", tmp_path / "x", episodes=1)
+
+
+def test_training_log_reads_as_one_history_and_plots(tmp_path):
+    import json
+
+    import pytest
+
+    from chunkrl.cli import main
+    from chunkrl.evaluation.plots import curriculum_levels, plot_training, read_train_log
+
+    run = tmp_path / "run"
+    run.mkdir()
+    rec = lambda t, r, **k: json.dumps({"timesteps": t, "ep_rew_mean": r, "ep_len_mean": 10.0, **k})
+    # 300 is logged, the run is killed before its checkpoint at 400, resumes from 200 and logs 300 again
+    lines = [rec(100, 1.0), rec(200, None), rec(300, 5.0), rec(300, 6.0), rec(400, 7.0, curriculum_level=1)]
+    (run / "train_log.jsonl").write_text("\n".join(lines) + "\n")
+    (run / "config.json").write_text(json.dumps({"config": {"curriculum": True}, "changed": [{"from_timesteps": 300}]}))
+    hist = read_train_log(run)
+    assert [r["timesteps"] for r in hist] == [100, 200, 300, 400] and hist[2]["ep_rew_mean"] == 6.0
+    assert plot_training(run, tmp_path / "c.png").stat().st_size > 10_000
+    assert curriculum_levels(hist) == [0, 1, 1, 1]  # the empty record marks a promotion
+    assert main(["plot", "--training", str(tmp_path), "--out", str(tmp_path / "x.png")]) == 2  # not a run

@@ -139,8 +139,13 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from chunkrl.evaluation.plots import plot_rate_tradeoff, plot_sweep
+    from chunkrl.evaluation.plots import plot_rate_tradeoff, plot_sweep, plot_training
 
+    if args.training:
+        if args.out is None:
+            raise ChunkRLError("--training needs --out FILE.png")
+        print(plot_training(Path(args.training), Path(args.out)))
+        return 0
     if args.tradeoff:
         if args.out is None:
             raise ChunkRLError("--tradeoff needs --out FILE.png")
@@ -151,7 +156,7 @@ def cmd_plot(args) -> int:
                                  Path(args.sweep) if args.sweep else None))
         return 0
     if args.sweep is None:
-        raise ChunkRLError("plot needs --sweep DIR or --tradeoff DIR [DIR ...] --out FILE")
+        raise ChunkRLError("plot needs --sweep DIR, --tradeoff DIR [DIR ...] --out FILE or --training RUN --out FILE")
     for path in plot_sweep(Path(args.sweep)):
         print(path)
     return 0
@@ -424,7 +429,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--sweep", help="sweep directory (its figures; with --tradeoff: the fixed-chunk points)")
     pl.add_argument("--tradeoff", nargs="+", metavar="RHO_DIR",
                     help="rho-sweep dirs: draw normalised return against control rate into --out")
-    pl.add_argument("--out", help="PNG path for --tradeoff")
+    pl.add_argument("--training", metavar="RUN_DIR", help="a train-expert run: its learning curves into --out")
+    pl.add_argument("--out", help="PNG path for --tradeoff or --training")
     pl.set_defaults(func=cmd_plot)
     return p
 

@@ -205,3 +205,109 @@ def plot_rate_tradeoff(rho_dirs: list[Path], out: Path, sweep: Path | None = Non
            title="return against control rate")
     ax.legend(fontsize=7)
     return _save(fig, Path(out))
+
+
+def read_train_log(run: Path) -> list[dict]:
+    """A train-expert run's ``train_log.jsonl`` as one history: after a kill the run resumes
+    from its last checkpoint and logs those steps again, so a record whose step count goes
+    back supersedes the earlier records from that step on."""
+    records: list[dict] = []
+    for line in (Path(run) / "train_log.jsonl").read_text().splitlines():
+        if not line.strip():
+            continue
+        rec = json.loads(line)
+        while records and records[-1]["timesteps"] >= rec["timesteps"]:
+            records.pop()
+        records.append(rec)
+    return records
+
+
+def curriculum_levels(records: list[dict]) -> list[int]:
+    """The curriculum level at each record: logged as ``curriculum_level`` since session 5;
+    before that, inferred -- a promotion empties the episode buffer, so the record written
+    right after it (and only that one) has no mean return."""
+    levels, level = [], 0
+    for i, r in enumerate(records):
+        if "curriculum_level" in r:
+            level = int(r["curriculum_level"])
+        elif r.get("ep_rew_mean") is None and i > 0:
+            level += 1
+        levels.append(level)
+    return levels
+
+
+def _sb3_progress(run: Path) -> list[dict]:
+    """SB3's per-update CSV rows over all of a run's segments (train/std, approx_kl, ...)."""
+    import csv
+
+    rows: list[dict] = []
+    for seg in sorted((Path(run) / "sb3_log").glob("segment-*"), key=lambda p: int(p.name.split("-")[1])):
+        path = seg / "progress.csv"
+        if not path.is_file():
+            continue
+        with open(path) as f:
+            for r in csv.DictReader(f):
+                if r.get("train/std"):
+                    while rows and rows[-1]["timesteps"] >= int(r["time/total_timesteps"]):
+                        rows.pop()
+                    rows.append({"timesteps": int(r["time/total_timesteps"]), "std": float(r["train/std"]),
+                                 "approx_kl": float(r["train/approx_kl"]), "clip_fraction": float(r["train/clip_fraction"])})
+    return rows
+
+
+def plot_training(run: Path, out: Path) -> Path:
+    """A PPO expert run's learning curves from its logged files: training return and episode
+    length, curriculum level and stones per episode where logged, action std, KL and clip
+    fraction; vertical lines where the run's config.json records a change."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from chunkrl.errors import ChunkRLError
+
+    run = Path(run)
+    if not (run / "train_log.jsonl").is_file():
+        raise ChunkRLError(f"{run} holds no train_log.jsonl (not a train-expert run)")
+    every = read_train_log(run)
+    levels = curriculum_levels(every)
+    recs = [r for r in every if r.get("ep_rew_mean") is not None]
+    levels = [lv for lv, r in zip(levels, every) if r.get("ep_rew_mean") is not None]
+    if not recs:
+        raise ChunkRLError(f"{run}/train_log.jsonl has no finished episodes yet")
+    steps = np.array([r["timesteps"] for r in recs]) / 1e6
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8.5), sharex=True)
+    ax = axes[0]
+    ax.plot(steps, [r["ep_rew_mean"] for r in recs], lw=0.8, label="return")
+    ax.set_ylabel("training return (mean of last 100)")
+    ax2 = ax.twinx()
+    ax2.plot(steps, [r["ep_len_mean"] for r in recs], lw=0.6, color="tab:gray", label="episode length")
+    ax2.set_ylabel("episode length", color="tab:gray")
+    ax = axes[1]
+    meta = json.loads((run / "config.json").read_text()) if (run / "config.json").is_file() else {}
+    if meta.get("config", {}).get("curriculum"):
+        ax.step(steps, levels, where="post", color="tab:red",
+                label="curriculum level")
+    st = [(s, r["stones_mean"]) for s, r in zip(steps, recs) if "stones_mean" in r]
+    if st:
+        ax.plot(*zip(*st), lw=0.8, color="tab:green", label="stones per episode")
+    ax.set_ylabel("level / stones per episode")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper left", fontsize=8)
+    rows = _sb3_progress(run)
+    ax = axes[2]
+    if rows:
+        s2 = np.array([r["timesteps"] for r in rows]) / 1e6
+        ax.plot(s2, [r["std"] for r in rows], lw=0.8, label="action std")
+        ax.plot(s2, [r["approx_kl"] for r in rows], lw=0.6, label="approx KL")
+        ax.plot(s2, [r["clip_fraction"] for r in rows], lw=0.6, label="clip fraction")
+        ax.legend(loc="upper right", fontsize=8)
+    ax.set_xlabel("environment steps (millions)")
+    for change in meta.get("changed", []):
+        if isinstance(change.get("from_timesteps"), (int, float)):
+            for a in axes:
+                a.axvline(change["from_timesteps"] / 1e6, color="k", lw=0.5, ls=":")
+    axes[0].set_title(f"{run.name}: {recs[-1]['timesteps']:,} steps (dotted: recorded config changes)", fontsize=10)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return _save(fig, out)

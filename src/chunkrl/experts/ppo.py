@@ -246,6 +246,10 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
                 "rollout_s": now - self._t_rollout if self._t_rollout is not None else None,
                 "previous_update_s": self._update_s,
             }
+            if cfg.curriculum:  # after the curriculum callback: the level these episodes will be judged at
+                rec["curriculum_level"] = int(self.training_env.get_attr("curriculum_level")[0])
+            if buf and "stones_reached" in buf[0]:
+                rec["stones_mean"] = float(np.mean([e["stones_reached"] for e in buf]))
             rec["update_threads"] = self._threads.choose()
             rec["bf16_trunks"] = cfg.bf16_trunks
             self._t_update = now
