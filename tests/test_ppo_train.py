@@ -302,3 +302,20 @@ def test_training_log_reads_as_one_history_and_plots(tmp_path):
     assert plot_training(run, tmp_path / "c.png").stat().st_size > 10_000
     assert curriculum_levels(hist) == [0, 1, 1, 1]  # the empty record marks a promotion
     assert main(["plot", "--training", str(tmp_path), "--out", str(tmp_path / "x.png")]) == 2  # not a run
+
+
+def test_target_kl_stops_an_updates_epochs_early(tmp_path):
+    import csv
+    from dataclasses import replace
+
+    from chunkrl.experts.ppo import preset, train_expert
+
+    def updates(target_kl, name):
+        cfg = replace(preset("pendulum"), hidden=(16, 16), total_timesteps=2048, n_steps=256, eval_episodes=1,
+                      n_epochs=5, target_kl=target_kl)
+        train_expert(cfg, tmp_path / name, progress=False)
+        rows = list(csv.DictReader(open(tmp_path / name / "sb3_log" / "segment-0" / "progress.csv")))
+        return int(float([r for r in rows if r.get("train/n_updates")][0]["train/n_updates"]))
+
+    assert updates(None, "all") == 5  # the first PPO update (4 envs x 256 steps): 5 epochs
+    assert updates(1e-9, "early") == 1  # the first minibatch after a step is over the KL: one epoch

@@ -73,6 +73,12 @@ class PPOExpertConfig:
     after 40 steps from the humanoid checkpoint's moments). Humanoid, SB3's update, minibatch 1000,
     2 threads, alternating 6 x 1 epoch each: 15.3 -> 13.7 ms per minibatch (median)."""
     clip_range: float = 0.2
+    target_kl: float | None = None
+    """SB3's early stop of an update's epochs once a minibatch's approx. KL to the roll-out
+    policy exceeds 1.5 x this (None: all n_epochs). Humanoid at 44.1M steps (action std 0.092),
+    one update's mean KL by epoch: 0.023, 0.028, 0.032, 0.035, 0.039, ... 0.045 at epoch 10, clip
+    fraction 0.31 -> 0.49: the policy moves mostly in epoch 1, and epochs 2-10 cost 60 % of the
+    wall time."""
     ent_coef: float = 0.0
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
@@ -460,7 +466,7 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
             from chunkrl.experts.allsteps_policy import AllstepsPolicy as policy
         model = PPO(policy, venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
                     n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
-                    learning_rate=_lr(cfg), clip_range=cfg.clip_range,
+                    learning_rate=_lr(cfg), clip_range=cfg.clip_range, target_kl=cfg.target_kl,
                     ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm,
                     use_sde=cfg.use_sde, sde_sample_freq=cfg.sde_sample_freq,
                     policy_kwargs=policy_kwargs, seed=cfg.seed, device="cpu", verbose=0)
@@ -475,6 +481,7 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
             head.bias.copy_(torch.as_tensor(centre, dtype=torch.float32))
     if cfg.actor == "allsteps":
         model.policy.mlp_extractor.bf16 = cfg.bf16_trunks  # run-time, not in the checkpoint
+    model.target_kl = cfg.target_kl  # the run's config wins over the checkpoint's saved value
     if cfg.fused_adam:  # run-time too: SB3 rebuilds the optimizer from its saved kwargs on load
         for group in model.policy.optimizer.param_groups:
             group["fused"], group["foreach"] = True, False
