@@ -108,3 +108,33 @@ def test_render_humanoid_writes_an_mp4_and_a_filmstrip(tmp_path):
     assert main(["render", "--task", "humanoid", "--steps", "12", "--out", str(tmp_path / "h.png")]) == 0
     assert (tmp_path / "h.png").stat().st_size > 10_000
     assert main(["render", "--task", "humanoid", "--steps", "12", "--out", str(tmp_path / "h.png")]) == 2  # no overwrite
+
+
+def test_sweep_over_seeds_locally_and_on_ray_gives_one_table_and_the_same_runs(tmp_path, capsys):
+    """The same sweep (2 learners x 2 seeds) run in-process and as tasks on a local Ray
+    instance: the same cells, the same numbers (one seed, one result), one merged table."""
+    import csv
+    import json
+
+    from chunkrl.cli import main
+
+    small = ["sweep", "--task", "pendulum", "--H", "2", "--learners", "bc", "rbcss", "--seeds", "0", "1",
+             "--iterations", "1", "--steps-per-iteration", "100", "--max-updates", "10", "--eval-episodes", "1",
+             "--final-episodes", "2"]
+    assert main(small + ["--out", str(tmp_path / "local")]) == 0
+    assert main(small + ["--out", str(tmp_path / "ray"), "--ray"]) == 0
+    assert "4 cells to Ray" in capsys.readouterr().out
+    read = lambda d: {r["run"]: r for r in csv.DictReader(open(tmp_path / d / "results.csv"))}
+    local, ray = read("local"), read("ray")
+    cells = {"H2-s0-bc", "H2-s1-bc", "H2-s0-rbcss", "H2-s1-rbcss", "H2-repeat"}
+    assert set(local) == set(ray) == cells
+    for run in cells:
+        assert local[run]["mean"] == ray[run]["mean"] and local[run]["seed"] == ray[run]["seed"], run
+    assert local["H2-s0-rbcss"]["mean"] != local["H2-s1-rbcss"]["mean"]  # the seed matters
+    md = (tmp_path / "ray" / "results.md").read_text()
+    assert "Over seeds" in md and "| 2 | rbcss | 2 |" in md
+    # a Ray cell records the driver's expert, so it evaluates like a local one
+    cfg = json.loads((tmp_path / "ray" / "H2-s1-rbcss" / "config.json").read_text())
+    assert cfg["expert"] == json.loads((tmp_path / "local" / "H2-s1-rbcss" / "config.json").read_text())["expert"]
+    assert (tmp_path / "ray" / "fig6_3_performance_vs_H.png").is_file()
+    assert not list((tmp_path / "ray").glob(".*partial*"))

@@ -349,6 +349,9 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--H", type=_positive_int, nargs="+", required=True, help="chunk sizes")
     w.add_argument("--learners", nargs="+", default=["bc", "dagger", "dass", "rbcss"], choices=["bc", "dagger", "dass", "rbcss"])
     w.add_argument("--bootstrap-ablation-H", type=_positive_int, help="also run RBCSS without bootstrap at this H (Fig. 6.7)")
+    w.add_argument("--seeds", type=int, nargs="+", help="several seeds: every cell once per seed (default: --seed)")
+    w.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
+                   help="run the cells as Ray tasks: a local Ray instance, or ADDRESS (auto, ray://host:10001)")
     _add_distill_args(w, single=False)
     w.set_defaults(func=cmd_sweep)
 

@@ -67,9 +67,10 @@ def plot_sweep(sweep: Path) -> list[Path]:
         sel = [r for r in rows if r["learner"] == learner and r["normalized_mean"] is not None]
         if not sel:
             continue
-        Hs = [r["H"] for r in sel]
         span = sel[0]["normalized_stderr"] / sel[0]["stderr"] if sel[0]["stderr"] else 0.0
-        ax.errorbar(Hs, [r["normalized_mean"] for r in sel], yerr=[r["std"] * span for r in sel],
+        Hs = sorted({r["H"] for r in sel})  # several seeds: their mean and mean std at each H
+        at = lambda H, key: float(np.mean([r[key] for r in sel if r["H"] == H]))
+        ax.errorbar(Hs, [at(H, "normalized_mean") for H in Hs], yerr=[at(H, "std") * span for H in Hs],
                     marker="o", capsize=3, label=learner)
     ax.axhline(1.0, color="k", lw=0.6)
     ax.set(xlabel="chunk size H", ylabel="normalised return", title="Fig. 6.3: chunk-only performance at equal env steps")
@@ -79,7 +80,8 @@ def plot_sweep(sweep: Path) -> list[Path]:
     # Fig. 6.4: iterations RBCSS needed to reach expert level, per H.
     fig, ax = plt.subplots(figsize=(6, 4))
     sel = [r for r in rows if r["learner"] == "rbcss"]
-    ax.bar([str(r["H"]) for r in sel], [r["early_stopped_at"] or 0 for r in sel],
+    several = len({r["seed"] for r in sel}) > 1
+    ax.bar([f"{r['H']}" + (f" s{r['seed']}" if several else "") for r in sel], [r["early_stopped_at"] or 0 for r in sel],
            color=["C0" if r["early_stopped_at"] else "lightgrey" for r in sel])
     ax.set(xlabel="chunk size H", ylabel="iterations to expert level (grey: not reached)",
            title="Fig. 6.4: RBCSS iterations to expert level")

@@ -10,12 +10,13 @@ from pathlib import Path
 
 from chunkrl.envs import make_env
 from chunkrl.errors import ChunkRLError
+from chunkrl.evaluation.cells import make_cell, run_on_ray, write_cell
 from chunkrl.evaluation.evaluate import run_episodes, write_eval
 from chunkrl.experts.expert import load_expert
 from chunkrl.nets import atomic_write_bytes
 from chunkrl.runtime.executors import ActionRepeatExecutor
 
-COLUMNS = ["H", "learner", "normalized_mean", "normalized_stderr", "mean", "stderr", "std", "episodes",
+COLUMNS = ["H", "learner", "seed", "normalized_mean", "normalized_stderr", "mean", "stderr", "std", "episodes",
            "matches_expert", "early_stopped_at", "iterations_run", "env_steps", "label_steps", "control_hz", "wall_s"]
 
 
@@ -28,23 +29,36 @@ def run_sweep(args) -> None:
     out.mkdir(parents=True, exist_ok=True)
     expert_path = expert_path_for(args, None)
     reference = _reference_or_none(args.task, expert_path)
-    jobs = [(H, learner, True) for H in args.H for learner in args.learners]
+    seeds = args.seeds or [args.seed]
+    jobs = [(H, learner, True, seed) for seed in seeds for H in args.H for learner in args.learners]
     if args.bootstrap_ablation_H:
-        jobs.append((args.bootstrap_ablation_H, "rbcss", False))
-    for H, learner, boot in jobs:
-        name = f"H{H}-{learner}" + ("" if boot else "-nobootstrap")
+        jobs += [(args.bootstrap_ablation_H, "rbcss", False, seed) for seed in seeds]
+    remote = []
+    for H, learner, boot, seed in jobs:
+        # the seed goes into the name when a sweep has several (before the learner: the figures
+        # find RBCSS runs by their "-rbcss" ending)
+        name = f"H{H}" + (f"-s{seed}" if len(seeds) > 1 else "") + f"-{learner}" + ("" if boot else "-nobootstrap")
         run_dir = out / name
         if (run_dir / "eval.json").is_file():
             print(f"{name}: done already, kept", flush=True)
             continue
-        cfg = _distill_config(args, H, learner)
+        cfg = replace(_distill_config(args, H, learner), seed=seed)
         if not boot:
             cfg = replace(cfg, bootstrap=False)
+        if args.ray is not None:  # the cluster runs the cell whole; a partial local attempt is replaced
+            if run_dir.exists() and not _same_settings(run_dir, cfg, args.task, args.env_id, expert_path):
+                _set_aside(run_dir)
+            remote.append(make_cell(name, cfg, args.task, args.env_id, expert_path, args.final_episodes, reference))
+            continue
         resume = _resumable(run_dir, cfg, args.task, args.env_id, expert_path)
         res = run_distill(cfg, run_dir, args.task, args.env_id, expert_path, args.final_episodes, reference=reference,
                           resume=resume)
-        print(f"{name}: norm {res.get('normalized_mean', float('nan')):.3f} +- {res.get('normalized_stderr', float('nan')):.3f} "
-              f"matches {res['matches_expert']} it {res['iterations_run']} {res['wall_s']:.0f}s", flush=True)
+        _report(name, res)
+    if remote:
+        print(f"{len(remote)} cells to Ray ({'local instance' if args.ray == 'local' else args.ray})", flush=True)
+        for done in run_on_ray(remote, None if args.ray == "local" else args.ray):
+            write_cell(out, done)
+            _report(done["name"], done["result"])
     # Action-repeat baseline: the expert queried every H steps, its action held H steps.
     env = make_env(args.task, env_id=args.env_id)
     expert = load_expert(expert_path, env)
@@ -61,23 +75,35 @@ def run_sweep(args) -> None:
         print(p)
 
 
-def _resumable(run_dir: Path, cfg, task, env_id, expert_path) -> bool:
-    """An interrupted cell goes on where it stopped if it was started with these settings;
-    one started with others is set aside (renamed, not deleted) and the cell starts over."""
+def _report(name: str, res: dict) -> None:
+    print(f"{name}: norm {res.get('normalized_mean', float('nan')):.3f} +- {res.get('normalized_stderr', float('nan')):.3f} "
+          f"matches {res['matches_expert']} it {res['iterations_run']} {res['wall_s']:.0f}s", flush=True)
+
+
+def _same_settings(run_dir: Path, cfg, task, env_id, expert_path) -> bool:
     from chunkrl.learners.run import read_distill_run
 
-    if not run_dir.exists() or not any(run_dir.iterdir()):
-        return False
     try:
-        same = read_distill_run(run_dir) == (cfg, task, env_id, Path(expert_path).resolve())
+        return read_distill_run(run_dir) == (cfg, task, env_id, Path(expert_path).resolve())
     except ChunkRLError:
-        same = False
-    if same:
-        print(f"{run_dir.name}: interrupted, resuming", flush=True)
-        return True
+        return False
+
+
+def _set_aside(run_dir: Path) -> None:
     aside = run_dir.with_name(f"{run_dir.name}.stale-{time.strftime('%Y%m%d-%H%M%S')}")
     run_dir.rename(aside)
     print(f"{run_dir.name}: interrupted under other settings, moved to {aside.name}; starting over", flush=True)
+
+
+def _resumable(run_dir: Path, cfg, task, env_id, expert_path) -> bool:
+    """An interrupted cell goes on where it stopped if it was started with these settings;
+    one started with others is set aside (renamed, not deleted) and the cell starts over."""
+    if not run_dir.exists() or not any(run_dir.iterdir()):
+        return False
+    if _same_settings(run_dir, cfg, task, env_id, expert_path):
+        print(f"{run_dir.name}: interrupted, resuming", flush=True)
+        return True
+    _set_aside(run_dir)
     return False
 
 
@@ -87,11 +113,34 @@ def collect_rows(sweep: Path) -> list[dict]:
         ev = json.loads(ev_path.read_text())
         learner = ev.get("learner", "?")
         cfg_path = ev_path.parent / "config.json"
-        if cfg_path.is_file() and not json.loads(cfg_path.read_text())["config"].get("bootstrap", True):
+        cfg = json.loads(cfg_path.read_text())["config"] if cfg_path.is_file() else {}
+        if not cfg.get("bootstrap", True):
             learner += "-nobootstrap"
-        rows.append({**{k: ev.get(k) for k in COLUMNS}, "learner": learner, "run": ev_path.parent.name})
-    rows.sort(key=lambda r: (r["H"], r["learner"]))
+        row = {**{k: ev.get(k) for k in COLUMNS}, "learner": learner, "run": ev_path.parent.name}
+        if row["seed"] is None and "seed" in cfg:  # runs from before eval.json recorded it
+            row["seed"] = cfg["seed"]
+        rows.append(row)
+    rows.sort(key=lambda r: (r["H"], r["learner"], r["seed"] if r["seed"] is not None else -1))
     return rows
+
+
+def merge_seeds(rows: list[dict]) -> list[dict]:
+    """One row per (H, learner) over its seeds: the mean of the runs' normalised returns and
+    the standard error across runs (the spread between seeds, not within an evaluation)."""
+    import numpy as np
+
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["H"], r["learner"]), []).append(r)
+    merged = []
+    for (H, learner), rs in groups.items():
+        vals = np.array([r["normalized_mean"] for r in rs if r["normalized_mean"] is not None], float)
+        merged.append({"H": H, "learner": learner, "runs": len(rs),
+                       "normalized_mean": float(vals.mean()) if len(vals) else None,
+                       "seed_stderr": float(vals.std(ddof=1) / np.sqrt(len(vals))) if len(vals) > 1 else None,
+                       "matches_expert": sum(bool(r["matches_expert"]) for r in rs),
+                       "control_hz": rs[0]["control_hz"]})
+    return merged
 
 
 def write_table(sweep: Path) -> tuple[Path, Path]:
@@ -107,12 +156,20 @@ def write_table(sweep: Path) -> tuple[Path, Path]:
     csv_path = Path(sweep) / "results.csv"
     atomic_write_bytes(csv_path, buf.getvalue().encode())
     fmt = lambda v, p=3: "-" if v is None else (f"{v:.{p}f}" if isinstance(v, float) else str(v))
-    lines = ["| H | learner | normalised return +- s.e. | return +- s.e. | matches expert | stopped at it. | env steps | control Hz |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| H | learner | seed | normalised return +- s.e. | return +- s.e. | matches expert | stopped at it. | env steps | control Hz |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['H']} | {r['learner']} | {fmt(r['normalized_mean'])} +- {fmt(r['normalized_stderr'])} | "
+        lines.append(f"| {r['H']} | {r['learner']} | {fmt(r['seed'])} | {fmt(r['normalized_mean'])} +- {fmt(r['normalized_stderr'])} | "
                      f"{fmt(r['mean'], 1)} +- {fmt(r['stderr'], 1)} | {fmt(r['matches_expert'])} | "
                      f"{fmt(r['early_stopped_at'])} | {fmt(r['env_steps'])} | {fmt(r['control_hz'], 2)} |")
+    merged = merge_seeds(rows)
+    if any(m["runs"] > 1 for m in merged):
+        lines += ["", "Over seeds (normalised return: mean of the runs +- s.e. across runs):", "",
+                  "| H | learner | runs | normalised return +- s.e. (seeds) | runs matching the expert | control Hz |",
+                  "|---|---|---|---|---|---|"]
+        for m in merged:
+            lines.append(f"| {m['H']} | {m['learner']} | {m['runs']} | {fmt(m['normalized_mean'])} +- "
+                         f"{fmt(m['seed_stderr'])} | {m['matches_expert']} | {fmt(m['control_hz'], 2)} |")
     md_path = Path(sweep) / "results.md"
     atomic_write_bytes(md_path, ("\n".join(lines) + "\n").encode())
     return csv_path, md_path

@@ -51,7 +51,7 @@ def run_distill(cfg: DistillConfig | None, out: Path, task: str | None, env_id: 
     ex = run_episodes(env, SingleStepExecutor(expert.act), final_episodes, final_seed)
     summary = ev.summary(reference)
     extra = {
-        "task": task, "env_id": env_id, "H": cfg.H, "learner": cfg.learner, "executor": "fixed",
+        "task": task, "env_id": env_id, "H": cfg.H, "learner": cfg.learner, "seed": cfg.seed, "executor": "fixed",
         "iterations_run": len(records), "env_steps": records[-1]["env_steps"] if records else 0,
         "label_steps": records[-1]["label_steps"] if records else 0,
         "wall_s": records[-1]["wall_s"] if records else 0.0,
