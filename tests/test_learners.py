@@ -197,10 +197,11 @@ def test_cli_distill_resume_finishes_the_run_with_its_saved_settings(tmp_path, c
     _killed_pendulum_run(out, iterations=3, steps=100, episodes=2)
     assert not (out / "eval.json").exists()
     # the run's own H, iterations and expert win; nothing needs repeating on the command line
-    assert main(["distill", "--out", str(out), "--resume", "--final-episodes", "2", "--quiet"]) == 0
+    assert main(["distill", "--out", str(out), "--resume", "--quiet"]) == 0
     assert "resuming" in capsys.readouterr().out
     ev = json.loads((out / "eval.json").read_text())
     assert ev["H"] == 2 and ev["iterations_run"] == 3 and ev["env_steps"] == 300
+    assert ev["episodes"] == 2  # the final-episode count it was started with
     assert not (out / CHECKPOINT).exists()  # finished: the loop state is dropped, the policy kept
     assert len((out / "log.jsonl").read_text().splitlines()) == 3
     assert main(["distill", "--out", str(out), "--resume", "--quiet"]) == 0  # finished: reports, changes nothing

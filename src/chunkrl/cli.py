@@ -275,7 +275,8 @@ def _add_distill_args(d, single: bool) -> None:
     d.add_argument("--freeze-iterations", type=int, default=2, help="k: iterations the copied weights stay frozen")
     d.add_argument("--max-updates", type=_positive_int, help="cap on gradient steps per iteration (default 2000)")
     d.add_argument("--eval-episodes", type=_positive_int, default=20, help="episodes per iteration's evaluation")
-    d.add_argument("--final-episodes", type=_positive_int, default=100, help="episodes of the final evaluation")
+    d.add_argument("--final-episodes", type=_positive_int,
+                   help="episodes of the final evaluation (default 100; a resumed run keeps its own)")
     d.add_argument("--no-early-stop", action="store_true", help="run all iterations")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--out", required=True, help="output directory (must be new unless --resume)")

@@ -29,6 +29,7 @@ def run_sweep(args) -> None:
     out.mkdir(parents=True, exist_ok=True)
     expert_path = expert_path_for(args, None)
     reference = _reference_or_none(args.task, expert_path)
+    final_episodes = args.final_episodes or 100
     seeds = args.seeds or [args.seed]
     jobs = [(H, learner, True, seed) for seed in seeds for H in args.H for learner in args.learners]
     if args.bootstrap_ablation_H:
@@ -48,10 +49,10 @@ def run_sweep(args) -> None:
         if args.ray is not None:  # the cluster runs the cell whole; a partial local attempt is replaced
             if run_dir.exists() and not _same_settings(run_dir, cfg, args.task, args.env_id, expert_path):
                 _set_aside(run_dir)
-            remote.append(make_cell(name, cfg, args.task, args.env_id, expert_path, args.final_episodes, reference))
+            remote.append(make_cell(name, cfg, args.task, args.env_id, expert_path, final_episodes, reference))
             continue
         resume = _resumable(run_dir, cfg, args.task, args.env_id, expert_path)
-        res = run_distill(cfg, run_dir, args.task, args.env_id, expert_path, args.final_episodes, reference=reference,
+        res = run_distill(cfg, run_dir, args.task, args.env_id, expert_path, final_episodes, reference=reference,
                           resume=resume)
         _report(name, res)
     if remote:
@@ -66,7 +67,7 @@ def run_sweep(args) -> None:
         run_dir = out / f"H{H}-repeat"
         if (run_dir / "eval.json").is_file():
             continue
-        ev = run_episodes(env, ActionRepeatExecutor(expert.act, H), args.final_episodes, 2_000_000 + args.seed)
+        ev = run_episodes(env, ActionRepeatExecutor(expert.act, H), final_episodes, 2_000_000 + args.seed)
         write_eval(run_dir, ev.summary(reference), {"H": H, "learner": "repeat", "executor": "repeat"})
     write_table(out)
     from chunkrl.evaluation.plots import plot_sweep

@@ -28,23 +28,29 @@ def read_distill_run(out: Path) -> tuple[DistillConfig, str | None, str | None, 
 
 
 def run_distill(cfg: DistillConfig | None, out: Path, task: str | None, env_id: str | None, expert_path: Path | None,
-                final_episodes: int = 100, progress=None, reference: dict | None = None,
+                final_episodes: int | None = None, progress=None, reference: dict | None = None,
                 resume: bool = False) -> dict:
-    """Distil into ``out`` and evaluate. With ``resume`` an existing run in ``out`` goes on from
-    its last iteration under its own saved config, task and expert (the arguments are ignored)."""
+    """Distil into ``out`` and evaluate on ``final_episodes`` episodes (default 100). With
+    ``resume`` an existing run in ``out`` goes on from its last iteration under its own saved
+    config, task, expert and final-episode count (the arguments are ignored, except an
+    explicit ``final_episodes``)."""
     out = Path(out)
     resuming = prepare_out(out, resume=resume)  # an existing run without resume is an error
     if resuming:
         cfg, task, env_id, expert_path = read_distill_run(out)
         if (out / "eval.json").is_file():  # finished: nothing to continue
             return json.loads((out / "eval.json").read_text())
+        if final_episodes is None:
+            final_episodes = json.loads((out / "config.json").read_text()).get("final_episodes")
     elif cfg is None or expert_path is None:
         raise ChunkRLError(f"{out} holds no distill run to resume")
+    final_episodes = final_episodes or 100
     env_factory = lambda: make_env(task, env_id=env_id)
     env = env_factory()
     expert = load_expert(expert_path, env)
     if not resuming:
-        write_config(out, cfg, kind="chunk-policy", task=task, env_id=env_id, expert=str(Path(expert_path).resolve()))
+        write_config(out, cfg, kind="chunk-policy", task=task, env_id=env_id, expert=str(Path(expert_path).resolve()),
+                     final_episodes=final_episodes)
     policy, records = distill(cfg, expert, env_factory, out, progress=progress, resume=resuming)
     final_seed = 2_000_000 + cfg.seed
     ev = evaluate_chunk_policy(policy, env, final_episodes, final_seed)
