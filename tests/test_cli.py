@@ -138,3 +138,15 @@ def test_sweep_over_seeds_locally_and_on_ray_gives_one_table_and_the_same_runs(t
     assert cfg["expert"] == json.loads((tmp_path / "local" / "H2-s1-rbcss" / "config.json").read_text())["expert"]
     assert (tmp_path / "ray" / "fig6_3_performance_vs_H.png").is_file()
     assert not list((tmp_path / "ray").glob(".*partial*"))
+
+
+def test_quickstart_the_readmes_main_job_runs_and_prints_its_table(tmp_path, capsys):
+    import json
+
+    from chunkrl.cli import main
+
+    assert main(["quickstart", "--H", "2", "--iterations", "1", "--episodes", "2", "--out", str(tmp_path / "q")]) == 0
+    out = capsys.readouterr().out
+    assert "1 (expert)" in out and "rbcss" in out and "(of 20)" in out
+    ev = json.loads((tmp_path / "q" / "H2-rbcss" / "eval.json").read_text())
+    assert ev["H"] == 2 and ev["episodes"] == 2 and ev["control_hz"] == 10.0
