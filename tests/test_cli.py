@@ -150,3 +150,37 @@ def test_quickstart_the_readmes_main_job_runs_and_prints_its_table(tmp_path, cap
     assert "1 (expert)" in out and "rbcss" in out and "(of 20)" in out
     ev = json.loads((tmp_path / "q" / "H2-rbcss" / "eval.json").read_text())
     assert ev["H"] == 2 and ev["episodes"] == 2 and ev["control_hz"] == 10.0
+
+
+def test_grid_over_tasks_H_rho_seeds_locally_and_on_ray_gives_one_table(tmp_path, capsys):
+    import csv
+    import json
+    import shutil
+
+    from chunkrl.cli import main
+
+    small = ["grid", "--tasks", "pendulum", "pointmass", "--H", "2", "--rho", "0.3", "--seeds", "0", "1",
+             "--executors", "adaptive", "--iterations", "1", "--steps-per-iteration", "100", "--max-updates", "10",
+             "--eval-episodes", "1", "--value-episodes", "3", "--episodes", "2"]
+    assert main(small + ["--out", str(tmp_path / "local")]) == 0
+    assert main(small + ["--out", str(tmp_path / "ray"), "--ray"]) == 0
+    assert "4 grid cells to Ray" in capsys.readouterr().out
+    key = lambda r: (r["task"], r["H"], r["seed"], r["executor"], r["rho"])
+    read = lambda d: {key(r): r for r in csv.DictReader(open(tmp_path / d / "grid.csv"))}
+    local, ray = read("local"), read("ray")
+    assert len(local) == 8 and set(local) == set(ray)  # 2 tasks x 2 seeds x (fixed + adaptive at one rho)
+    for k in local:
+        assert local[k]["mean"] == ray[k]["mean"] and local[k]["control_hz"] == ray[k]["control_hz"], k
+    assert {r["scale"] for r in local.values() if r["task"] == "pendulum"} == {"abs"}  # negative returns
+    assert {r["scale"] for r in local.values() if r["task"] == "pointmass"} == {"max0"}
+    assert "Over seeds" in (tmp_path / "ray" / "grid.md").read_text()
+    vcfg = json.loads((tmp_path / "ray" / "pendulum-H2-s1" / "value" / "config.json").read_text())
+    assert vcfg["policy"] == str((tmp_path / "ray" / "pendulum-H2-s1" / "policy").resolve())
+    # a killed grid goes on: drop one cell's evaluation and its V_c; the rerun redoes only those
+    cell = tmp_path / "local" / "pointmass-H2-s1"
+    before = (cell / "policy" / "policy.safetensors").read_bytes()
+    (cell / "grid.json").unlink()
+    shutil.rmtree(cell / "value")
+    assert main(small + ["--out", str(tmp_path / "local")]) == 0
+    assert "pendulum-H2-s0: done already, kept" in capsys.readouterr().out
+    assert (cell / "policy" / "policy.safetensors").read_bytes() == before and read("local") == local

@@ -138,6 +138,14 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def cmd_grid(args) -> int:
+    from chunkrl.evaluation.grid import run_grid
+
+    for path in run_grid(args):
+        print(path)
+    return 0
+
+
 def cmd_plot(args) -> int:
     from chunkrl.evaluation.plots import plot_rate_tradeoff, plot_sweep, plot_training
 
@@ -355,6 +363,29 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the cells as Ray tasks: a local Ray instance, or ADDRESS (auto, ray://host:10001)")
     _add_distill_args(w, single=False)
     w.set_defaults(func=cmd_sweep)
+
+    g = sub.add_parser("grid", help="task x H x rho x seed: distil, fit V_c, evaluate fixed and adaptive; one table",
+                       description="For every task, H and seed: learn pi^H from the task's shipped expert, fit V_c, "
+                                   "and evaluate the chunk alone and the adaptive executors at every rho on the same "
+                                   "episodes; writes grid.csv and grid.md (with a table over seeds). Locally a killed "
+                                   "grid goes on where it stopped; --ray runs the cells as Ray tasks.")
+    g.add_argument("--tasks", nargs="+", required=True, help="task names")
+    g.add_argument("--H", type=_positive_int, nargs="+", required=True, help="chunk sizes")
+    g.add_argument("--rho", type=float, nargs="+", required=True, help="regret thresholds in (0, 1)")
+    g.add_argument("--seeds", type=int, nargs="+", default=[0])
+    g.add_argument("--learner", default="rbcss", choices=["bc", "dagger", "dass", "rbcss"])
+    g.add_argument("--executors", nargs="+", default=["adaptive", "variable"], choices=["adaptive", "variable"])
+    g.add_argument("--value-episodes", type=_positive_int, default=100, help="pi^H roll-outs for the V_c fit")
+    g.add_argument("--episodes", type=_positive_int, default=100, help="evaluation episodes per row")
+    g.add_argument("--scale", default="auto", choices=["auto", "max0", "abs"],
+                   help="threshold rho*max(V_o,0) or rho*|V_o|; auto: abs where the expert's returns are negative")
+    g.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS", help="run the cells as Ray tasks")
+    for flag, kw in (("--iterations", dict(type=_positive_int, default=30)),
+                     ("--steps-per-iteration", dict(type=_positive_int, default=1000)),
+                     ("--max-updates", dict(type=_positive_int)), ("--eval-episodes", dict(type=_positive_int, default=20))):
+        g.add_argument(flag, **kw, help="as for distill")
+    g.add_argument("--out", required=True, help="grid directory (a killed grid resumes in it)")
+    g.set_defaults(func=cmd_grid, noise="repeat", no_bootstrap=False, freeze_iterations=2, no_early_stop=False, seed=0)
 
     q = sub.add_parser("quickstart", help="the README's main job: evaluate the expert, learn chunk policies",
                        description="Evaluate the task's shipped expert, then learn RBCSS chunk policies for a few H "

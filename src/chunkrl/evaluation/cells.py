@@ -94,8 +94,9 @@ def write_cell(out: Path, done: dict) -> Path:
     return dest
 
 
-def run_on_ray(cells: list[Cell], address: str | None) -> Iterator[dict]:
-    """Submit every cell as a Ray task (one CPU each); yield each result as it finishes.
+def run_on_ray(cells: list, address: str | None, worker=None) -> Iterator[dict]:
+    """Submit every cell as a Ray task (one CPU each) running ``worker(cell, expert_files)``
+    (default :func:`run_cell_isolated`); yield each result as it finishes.
 
     ``address`` None starts a local Ray instance on this machine; otherwise it is passed to
     ``ray.init`` ("auto" joins the cluster this machine belongs to, "ray://host:10001" a
@@ -114,7 +115,7 @@ def run_on_ray(cells: list[Cell], address: str | None) -> Iterator[dict]:
             raise ChunkRLError(f"cannot start or reach Ray at {address or 'a local instance'}: "
                                f"{exc.__class__.__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
     try:
-        task = ray.remote(num_cpus=1)(run_cell_isolated)
+        task = ray.remote(num_cpus=1)(worker or run_cell_isolated)
         experts = {}
         pending = []
         for cell in cells:
