@@ -14,18 +14,22 @@ import json
 import os
 import shutil
 import tempfile
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
+from typing import TYPE_CHECKING, Iterator
 
 from chunkrl.errors import ChunkRLError
+
+if TYPE_CHECKING:
+    from chunkrl.learners.distill import DistillConfig
 
 
 @dataclass(frozen=True)
 class Cell:
+    """One sweep cell: a distillation and where its inputs come from."""
+
     name: str
-    config: dict
-    """DistillConfig as a dict (picklable, JSON-able)."""
+    config: "DistillConfig"
     task: str | None
     env_id: str | None
     expert_path: str
@@ -54,7 +58,6 @@ def run_cell_isolated(cell: Cell, expert_files: dict[str, bytes]) -> dict:
     ``{"name", "files", "result"}`` (what a Ray worker sends back)."""
     import torch
 
-    from chunkrl.learners.distill import DistillConfig
     from chunkrl.learners.run import run_distill
 
     torch.set_num_threads(1)  # one cell per CPU (cli.py: one thread is fastest for these MLPs)
@@ -67,9 +70,8 @@ def run_cell_isolated(cell: Cell, expert_files: dict[str, bytes]) -> dict:
         else:
             expert.mkdir(parents=True)
             _unpack(expert_files, expert)
-        cfg = DistillConfig(**{**cell.config, "hidden": tuple(cell.config["hidden"])})
         run = Path(d) / "run"
-        result = run_distill(cfg, run, cell.task, cell.env_id, expert, cell.final_episodes, reference=cell.reference)
+        result = run_distill(cell.config, run, cell.task, cell.env_id, expert, cell.final_episodes, reference=cell.reference)
         files = _pack(run)
     meta = json.loads(files["config.json"])
     meta["expert"] = str(cell.expert_path)  # the driver's path, not the worker's temporary copy
@@ -135,5 +137,5 @@ def run_on_ray(cells: list, address: str | None, worker=None) -> Iterator[dict]:
             ray.shutdown()
 
 
-def make_cell(name: str, cfg, task, env_id, expert_path: Path, final_episodes: int, reference) -> Cell:
-    return Cell(name, asdict(cfg), task, env_id, str(Path(expert_path).resolve()), final_episodes, reference)
+def make_cell(name: str, cfg: "DistillConfig", task, env_id, expert_path: Path, final_episodes: int, reference) -> Cell:
+    return Cell(name, cfg, task, env_id, str(Path(expert_path).resolve()), final_episodes, reference)

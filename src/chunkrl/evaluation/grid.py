@@ -15,13 +15,18 @@ import csv
 import io
 import json
 import shutil
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from chunkrl.errors import ChunkRLError
 from chunkrl.nets import atomic_write_bytes, atomic_write_json
+
+if TYPE_CHECKING:
+    from chunkrl.learners.distill import DistillConfig
+    from chunkrl.value.chunked_value import ChunkedValueConfig
 
 COLUMNS = ["task", "H", "seed", "executor", "rho", "normalized_mean", "normalized_stderr", "mean", "stderr",
            "episodes", "chunk_usage", "control_hz", "scale"]
@@ -29,12 +34,12 @@ COLUMNS = ["task", "H", "seed", "executor", "rho", "normalized_mean", "normalize
 
 @dataclass(frozen=True)
 class GridCell:
+    """One (task, H, seed): how to distil, how to fit V_c, what to evaluate."""
+
     name: str
     task: str
-    distill: dict
-    """DistillConfig as a dict."""
-    value: dict
-    """ChunkedValueConfig as a dict."""
+    distill: "DistillConfig"
+    value: "ChunkedValueConfig"
     rhos: tuple[float, ...]
     executors: tuple[str, ...]
     episodes: int
@@ -48,18 +53,16 @@ def run_grid_cell(cell: GridCell, root: Path, expert_path: Path) -> list[dict]:
     from chunkrl.envs import make_env
     from chunkrl.evaluation.evaluate import run_episodes
     from chunkrl.experts.expert import load_expert
-    from chunkrl.learners.distill import DistillConfig
     from chunkrl.learners.run import run_distill
     from chunkrl.policies.chunk_policy import ChunkPolicy
     from chunkrl.runtime.executors import FixedChunkExecutor
-    from chunkrl.value.chunked_value import ChunkedValue, ChunkedValueConfig
+    from chunkrl.value.chunked_value import ChunkedValue
     from chunkrl.value.run import make_adaptive, run_fit_value, with_fitted_v_o
 
     root = Path(root)
     if (root / "grid.json").is_file():
         return json.loads((root / "grid.json").read_text())["rows"]
-    dcfg = DistillConfig(**{**cell.distill, "hidden": tuple(cell.distill["hidden"])})
-    vcfg = ChunkedValueConfig(**{**cell.value, "hidden": tuple(cell.value["hidden"])})
+    dcfg, vcfg = cell.distill, cell.value
     if not (root / "policy" / "eval.json").is_file():
         run_distill(dcfg, root / "policy", cell.task, None, expert_path, cell.episodes, reference=cell.reference,
                     resume=True)
@@ -136,9 +139,8 @@ def run_grid(args) -> tuple[Path, Path]:
             scale = "abs" if reference is not None and reference["expert"]["mean"] < 0 else "max0"
         for seed in args.seeds:
             for H in args.H:
-                dcfg = asdict(_distill_config(args, H, args.learner))
-                dcfg["seed"] = seed
-                vcfg = asdict(ChunkedValueConfig(episodes=args.value_episodes, seed=seed))
+                dcfg = replace(_distill_config(args, H, args.learner), seed=seed)
+                vcfg = ChunkedValueConfig(episodes=args.value_episodes, seed=seed)
                 cells.append(GridCell(f"{task}-H{H}-s{seed}", task, dcfg, vcfg, tuple(args.rho),
                                       tuple(args.executors), args.episodes, scale, str(expert.resolve()), reference))
     out.mkdir(parents=True, exist_ok=True)
