@@ -184,3 +184,19 @@ def test_grid_over_tasks_H_rho_seeds_locally_and_on_ray_gives_one_table(tmp_path
     assert main(small + ["--out", str(tmp_path / "local")]) == 0
     assert "pendulum-H2-s0: done already, kept" in capsys.readouterr().out
     assert (cell / "policy" / "policy.safetensors").read_bytes() == before and read("local") == local
+
+
+def test_evaluate_humanoid_at_a_curriculum_level(tmp_path, capsys):
+    import json
+
+    from chunkrl.cli import main
+
+    args = ["evaluate", "--task", "humanoid", "--episodes", "2"]
+    assert main(args + ["--level", "0", "--out", str(tmp_path / "l0")]) == 0
+    assert main(args + ["--out", str(tmp_path / "l5")]) == 0
+    l0, l5 = (json.loads((tmp_path / d / "eval.json").read_text()) for d in ("l0", "l5"))
+    assert l0["curriculum_level"] == 0 and "curriculum_level" not in l5
+    assert l0["mean"] != l5["mean"]  # flat stones against the paper's ranges, same seeds
+    assert main(args + ["--level", "6", "--out", str(tmp_path / "bad")]) == 2
+    assert main(["evaluate", "--task", "pendulum", "--level", "1", "--episodes", "1", "--out", str(tmp_path / "p")]) == 2
+    assert "curriculum level" in capsys.readouterr().err

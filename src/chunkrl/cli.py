@@ -62,16 +62,32 @@ def cmd_evaluate(args) -> int:
     from chunkrl.evaluation.evaluate import run_episodes, write_eval
     from chunkrl.runtime.build import build_executor
 
-    env = make_env(args.task, env_id=args.env_id)
+    env = make_env(args.task, env_id=args.env_id, **_level_kwargs(args))
     executor, desc = build_executor(args, env)
     result = run_episodes(env, executor, args.episodes, args.seed)
     reference = _reference_or_none(args.task, desc.get("expert"))
     summary = result.summary(reference)
-    path = write_eval(Path(args.out), summary, {"task": args.task, "env_id": args.env_id, "seed": args.seed, **desc})
+    extra = {"task": args.task, "env_id": args.env_id, "seed": args.seed, **desc}
+    if args.level is not None:
+        extra["curriculum_level"] = args.level  # the normalisation's reference is at the hardest level
+    path = write_eval(Path(args.out), summary, extra)
     norm = f", normalised {summary['normalized_mean']:.3f} +- {summary['normalized_stderr']:.3f}" if "normalized_mean" in summary else ""
     print(f"{desc['policy']} [{desc['executor']}]: return {summary['mean']:.2f} +- {summary['stderr']:.2f} "
           f"over {summary['episodes']} episodes{norm}; {summary['control_hz']:.2f} Hz; -> {path}")
     return 0
+
+
+def _level_kwargs(args) -> dict:
+    """--level: the humanoid's curriculum level (default: the hardest, 5)."""
+    if getattr(args, "level", None) is None:
+        return {}
+    if args.task != "humanoid":
+        raise ChunkRLError("--level is the humanoid's curriculum level; other tasks have none")
+    from chunkrl.envs.humanoid_stones.stones import MAX_LEVEL
+
+    if not 0 <= args.level <= MAX_LEVEL:
+        raise ChunkRLError(f"--level must be in 0..{MAX_LEVEL}, got {args.level}")
+    return {"curriculum_level": args.level}
 
 
 def _distill_config(args, H: int, learner: str):
@@ -234,7 +250,7 @@ def cmd_render(args) -> int:
         raise ChunkRLError(f"--out must end in .png (filmstrip) or .mp4, got {out.name}")
     if out.exists():
         raise ChunkRLError(f"{out} exists; choose another --out")
-    env = make_env(args.task, env_id=args.env_id, render_mode="rgb_array")
+    env = make_env(args.task, env_id=args.env_id, render_mode="rgb_array", **_level_kwargs(args))
     executor, desc = build_executor(args, env)
     frames = record_frames(env, executor, args.steps, args.seed)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -336,6 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--episodes", type=_positive_int, default=100, help="episodes (default 100)")
     e.add_argument("--seed", type=int, default=10_000, help="episode i uses seed + i (default 10000)")
     e.add_argument("--out", required=True, help="output directory for eval.json")
+    e.add_argument("--level", type=int, help="humanoid: curriculum level 0 (flat) .. 5 (default 5, the hardest)")
     e.add_argument("--expert", help="single-step expert for repeat/adaptive/variable (default: the policy's own)")
     e.add_argument("--value", help="chunked-value dir (from fit-value) for --executor adaptive|variable")
     e.add_argument("--rho", type=float, help="regret threshold ratio in (0, 1) (Algorithm 2)")
@@ -456,6 +473,7 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("--steps", type=_positive_int, default=24, help="control steps to render (default 24, as Fig. 6.5)")
     rn.add_argument("--columns", type=_positive_int, help="filmstrip frames per row (default: the chunk size)")
     rn.add_argument("--seed", type=int, default=10_000)
+    rn.add_argument("--level", type=int, help="humanoid: curriculum level 0 .. 5 (default 5)")
     rn.add_argument("--out", required=True, help="FILE.png or FILE.mp4")
     rn.set_defaults(func=cmd_render)
 
