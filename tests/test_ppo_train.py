@@ -319,3 +319,22 @@ def test_target_kl_stops_an_updates_epochs_early(tmp_path):
 
     assert updates(None, "all") == 5  # the first PPO update (4 envs x 256 steps): 5 epochs
     assert updates(1e-9, "early") == 1  # the first minibatch after a step is over the KL: one epoch
+
+
+def test_a_resumed_run_takes_changed_settings_from_its_config(tmp_path):
+    """record_change + --resume: the checkpoint's saved target_kl / ent_coef give way to the config's."""
+    import csv
+    import json
+    from dataclasses import replace
+
+    from chunkrl.experts.ppo import preset, read_run_config, train_expert
+    from chunkrl.rundir import record_change
+
+    run = tmp_path / "run"
+    cfg = replace(preset("pendulum"), hidden=(16, 16), total_timesteps=2048, n_steps=256, eval_episodes=1, n_epochs=5)
+    train_expert(cfg, run, progress=False)
+    record_change(run, replace(read_run_config(run), target_kl=1e-9, ent_coef=0.01), 2048, target_kl=1e-9)
+    train_expert(cfg, run, resume=True, progress=False, total_timesteps=4096)
+    assert json.loads((run / "config.json").read_text())["config"]["ent_coef"] == 0.01
+    rows = [r for r in csv.DictReader(open(run / "sb3_log" / "segment-1" / "progress.csv")) if r.get("train/n_updates")]
+    assert int(float(rows[0]["train/n_updates"])) == 2 * 5 + 1  # one early-stopped epoch after the resume, not 5

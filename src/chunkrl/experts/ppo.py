@@ -481,7 +481,8 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
             head.bias.copy_(torch.as_tensor(centre, dtype=torch.float32))
     if cfg.actor == "allsteps":
         model.policy.mlp_extractor.bf16 = cfg.bf16_trunks  # run-time, not in the checkpoint
-    model.target_kl = cfg.target_kl  # the run's config wins over the checkpoint's saved value
+    # The run's config wins over the values saved in the checkpoint (a resumed run may change them).
+    model.target_kl, model.ent_coef = cfg.target_kl, cfg.ent_coef
     if cfg.fused_adam:  # run-time too: SB3 rebuilds the optimizer from its saved kwargs on load
         for group in model.policy.optimizer.param_groups:
             group["fused"], group["foreach"] = True, False
