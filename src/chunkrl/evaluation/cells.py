@@ -1,6 +1,8 @@
-"""Where a sweep's cells run: in this process (default) or as tasks on a Ray cluster (SPEC 9).
+"""Where the cells of a sweep or a grid run: in this process (default) or as tasks on a Ray
+cluster (SPEC 9).
 
-A cell is one distillation (``run_distill``) into its own run directory. On Ray each cell
+A sweep cell is one distillation (``run_distill``) into its own run directory (a grid cell,
+``chunkrl.evaluation.grid``, adds its V_c fit and evaluations). On Ray each cell
 runs in a temporary directory on whichever node takes it, with the expert's files sent
 along, and returns every file it wrote; the driver writes them under the sweep's
 directory (built aside, renamed in whole), so a cluster needs no shared filesystem and
@@ -37,14 +39,16 @@ class Cell:
     reference: dict | None
 
 
-def _pack(path: Path) -> dict[str, bytes]:
+def pack_files(path: Path) -> dict[str, bytes]:
+    """A file, or every file under a directory, as {relative path: bytes} (to ship to a worker)."""
     path = Path(path)
     if path.is_file():
         return {path.name: path.read_bytes()}
     return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()}
 
 
-def _unpack(files: dict[str, bytes], root: Path) -> None:
+def unpack_files(files: dict[str, bytes], root: Path) -> None:
+    """Write :func:`pack_files`'s output under ``root``; paths that would leave it are refused."""
     for rel, data in files.items():
         if Path(rel).is_absolute() or ".." in Path(rel).parts:
             raise ChunkRLError(f"refusing to write {rel} outside {root}")
@@ -69,10 +73,10 @@ def run_cell_isolated(cell: Cell, expert_files: dict[str, bytes]) -> dict:
             expert.write_bytes(next(iter(expert_files.values())))
         else:
             expert.mkdir(parents=True)
-            _unpack(expert_files, expert)
+            unpack_files(expert_files, expert)
         run = Path(d) / "run"
         result = run_distill(cell.config, run, cell.task, cell.env_id, expert, cell.final_episodes, reference=cell.reference)
-        files = _pack(run)
+        files = pack_files(run)
     meta = json.loads(files["config.json"])
     meta["expert"] = str(cell.expert_path)  # the driver's path, not the worker's temporary copy
     files["config.json"] = (json.dumps(meta, indent=2) + "\n").encode()
@@ -86,7 +90,7 @@ def write_cell(out: Path, done: dict) -> Path:
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     try:
-        _unpack(done["files"], tmp)
+        unpack_files(done["files"], tmp)
         if dest.exists():
             shutil.rmtree(dest)  # an interrupted local attempt of the same cell
         os.replace(tmp, dest)
@@ -122,7 +126,7 @@ def run_on_ray(cells: list, address: str | None, worker=None) -> Iterator[dict]:
         pending = []
         for cell in cells:
             if cell.expert_path not in experts:  # each expert's files go into the object store once
-                experts[cell.expert_path] = ray.put(_pack(Path(cell.expert_path)))
+                experts[cell.expert_path] = ray.put(pack_files(Path(cell.expert_path)))
             pending.append(task.remote(cell, experts[cell.expert_path]))
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)

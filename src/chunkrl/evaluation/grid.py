@@ -94,15 +94,15 @@ def run_grid_cell_isolated(cell: GridCell, expert_files: dict[str, bytes]) -> di
 
     import torch
 
-    from chunkrl.evaluation.cells import _pack, _unpack
+    from chunkrl.evaluation.cells import pack_files, unpack_files
 
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory(prefix="chunkrl-grid-") as d:
         expert = Path(d) / "expert"
         expert.mkdir()
-        _unpack(expert_files, expert)
+        unpack_files(expert_files, expert)
         rows = run_grid_cell(cell, Path(d) / "cell", expert)
-        files = _pack(Path(d) / "cell")
+        files = pack_files(Path(d) / "cell")
     for rel in ("policy/config.json", "value/config.json"):  # the driver's expert, not the worker's copy
         meta = json.loads(files[rel])
         meta["expert"] = cell.expert_path
