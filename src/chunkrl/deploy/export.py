@@ -27,7 +27,8 @@ from chunkrl.errors import ChunkRLError
 from chunkrl.nets import atomic_write_json
 
 TOLERANCE = 1e-4
-"""Largest |ONNX - torch| accepted on the probe batch (float32 networks agree to ~1e-6)."""
+"""Largest |ONNX - torch| accepted on the probe batch, relative to the largest |output| when that
+is above 1 (float32 networks agree to ~1e-6 of their scale; the humanoid's V_o, ~600, to 1.2e-4)."""
 
 
 class _Clipped(nn.Module):
@@ -79,9 +80,10 @@ def _export(module: nn.Module, obs_dim: int, path: Path, probe: np.ndarray) -> f
         tmp.unlink(missing_ok=True)
         raise ChunkRLError(f"ONNX export of {path.name} gives shape {got.shape}, torch {want.shape}")
     diff = float(np.abs(got - want).max())
-    if not diff <= TOLERANCE:
+    allowed = TOLERANCE * max(1.0, float(np.abs(want).max()))  # values run to hundreds: float32 rounding scales
+    if not diff <= allowed:
         tmp.unlink(missing_ok=True)
-        raise ChunkRLError(f"ONNX export of {path.name} is {diff:.2e} off torch (tolerance {TOLERANCE})")
+        raise ChunkRLError(f"ONNX export of {path.name} is {diff:.2e} off torch (tolerance {allowed:.1e})")
     tmp.replace(path)
     return diff
 
