@@ -57,12 +57,11 @@ def unpack_files(files: dict[str, bytes], root: Path) -> None:
         dest.write_bytes(data)
 
 
-def run_cell_isolated(cell: Cell, expert_files: dict[str, bytes]) -> dict:
-    """Run one cell in a temporary directory with its own copy of the expert; returns
-    ``{"name", "files", "result"}`` (what a Ray worker sends back)."""
+def run_isolated(cell, expert_files: dict[str, bytes], run, configs: tuple[str, ...]) -> dict:
+    """A Ray worker's shell around ``run(out_dir, expert_path) -> result``: a temporary
+    directory with its own copy of the expert, every file written sent back, and the
+    ``configs`` pointing at the driver's expert instead of the worker's copy."""
     import torch
-
-    from chunkrl.learners.run import run_distill
 
     torch.set_num_threads(1)  # one cell per CPU (cli.py: one thread is fastest for these MLPs)
     with tempfile.TemporaryDirectory(prefix="chunkrl-cell-") as d:
@@ -74,13 +73,22 @@ def run_cell_isolated(cell: Cell, expert_files: dict[str, bytes]) -> dict:
         else:
             expert.mkdir(parents=True)
             unpack_files(expert_files, expert)
-        run = Path(d) / "run"
-        result = run_distill(cell.config, run, cell.task, cell.env_id, expert, cell.final_episodes, reference=cell.reference)
-        files = pack_files(run)
-    meta = json.loads(files["config.json"])
-    meta["expert"] = str(cell.expert_path)  # the driver's path, not the worker's temporary copy
-    files["config.json"] = (json.dumps(meta, indent=2) + "\n").encode()
+        result = run(Path(d) / "run", expert)
+        files = pack_files(Path(d) / "run")
+    for rel in configs:
+        meta = json.loads(files[rel])
+        meta["expert"] = str(cell.expert_path)
+        files[rel] = (json.dumps(meta, indent=2) + "\n").encode()
     return {"name": cell.name, "files": files, "result": result}
+
+
+def run_cell_isolated(cell: Cell, expert_files: dict[str, bytes]) -> dict:
+    """One sweep cell on a Ray worker (see :func:`run_isolated`)."""
+    from chunkrl.learners.run import run_distill
+
+    return run_isolated(cell, expert_files, lambda out, expert: run_distill(
+        cell.config, out, cell.task, cell.env_id, expert, cell.final_episodes, reference=cell.reference),
+        ("config.json",))
 
 
 def write_cell(out: Path, done: dict) -> Path:

@@ -89,25 +89,11 @@ def run_grid_cell(cell: GridCell, root: Path, expert_path: Path) -> list[dict]:
 
 
 def run_grid_cell_isolated(cell: GridCell, expert_files: dict[str, bytes]) -> dict:
-    """A Ray worker's cell: in a temporary directory with its own copy of the expert."""
-    import tempfile
+    """One grid cell on a Ray worker (see ``cells.run_isolated``)."""
+    from chunkrl.evaluation.cells import run_isolated
 
-    import torch
-
-    from chunkrl.evaluation.cells import pack_files, unpack_files
-
-    torch.set_num_threads(1)
-    with tempfile.TemporaryDirectory(prefix="chunkrl-grid-") as d:
-        expert = Path(d) / "expert"
-        expert.mkdir()
-        unpack_files(expert_files, expert)
-        rows = run_grid_cell(cell, Path(d) / "cell", expert)
-        files = pack_files(Path(d) / "cell")
-    for rel in ("policy/config.json", "value/config.json"):  # the driver's expert, not the worker's copy
-        meta = json.loads(files[rel])
-        meta["expert"] = cell.expert_path
-        files[rel] = (json.dumps(meta, indent=2) + "\n").encode()
-    return {"name": cell.name, "files": files, "result": rows}
+    return run_isolated(cell, expert_files, lambda out, expert: run_grid_cell(cell, out, expert),
+                        ("policy/config.json", "value/config.json"))
 
 
 def _point_value_at_its_policy(cell_dir: Path) -> None:
