@@ -3,7 +3,7 @@
 Every control step is run four times from the same states with the same actions:
   * ``env``: HumanoidStonesVecEnv.step — physics plus sensors, observations, rewards, infos
     and resets (what PPO pays);
-  * ``rollout``: the bare model (humanoid.xml, none of the task's sensors) stepped 4
+  * ``rollout``: the bare model (humanoid.xml and its stone slots, none of the task's sensors) stepped 4
     substeps by mujoco.rollout on the same native pool of ``--threads`` threads;
   * ``mj_step``: the bare model in N MjData stepped by ``mj_step`` from ``--threads``
     Python threads (what the env used before the rollout); the states are loaded untimed;
@@ -30,7 +30,7 @@ import numpy as np
 from mujoco import rollout
 
 from chunkrl.envs.humanoid_stones.env import SUBSTEPS, XML
-from chunkrl.envs.humanoid_stones.physics import CONTROL, FULLPHYSICS
+from chunkrl.envs.humanoid_stones.physics import CONTROL, FULLPHYSICS, load_model
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
 
 
@@ -88,11 +88,18 @@ def main():
     ap.add_argument("--block", type=int, default=10, help="control steps per env block and per raw replay block")
     ap.add_argument("--policy", help="SB3 .zip whose deterministic actions drive the bodies (untimed) instead of "
                                      "random torques: a policy falls far less often, so resets weigh less")
+    ap.add_argument("--compare-slots", type=int, metavar="K",
+                    help="also step, block by block, an env whose model has K stone bodies (40: one per stone, "
+                         "the env before stone slots) on the same actions, and print env / that env")
     args = ap.parse_args()
     n, rng = args.envs, np.random.default_rng(0)
     venv = HumanoidStonesVecEnv(n, threads=args.threads, curriculum_level=5)
+    other = None
+    if args.compare_slots:
+        other = HumanoidStonesVecEnv(n, threads=args.threads, curriculum_level=5, n_slots=args.compare_slots)
+        other.reset()
     ph = venv.physics
-    bare = mujoco.MjModel.from_xml_path(str(XML))
+    bare = load_model(XML, sensors=False)  # the env's bodies and stone slots, none of its sensors
     nstate = ph.state.shape[1]
     assert mujoco.mj_stateSize(bare, FULLPHYSICS) == nstate and bare.nsensordata == 0
     policy = None
@@ -103,7 +110,7 @@ def main():
     raws = {"rollout": RawRollout(bare, n, args.threads, ph.chunk, nstate),
             "mj_step": RawMjStep(bare, n, args.threads),
             "sensors": RawRollout(venv.model, n, args.threads, ph.chunk, nstate)}
-    seconds = {k: 0.0 for k in ("env", *raws)}
+    seconds = {k: 0.0 for k in ("env", *raws, "other")}
     venv.physics_seconds, resets = 0.0, 0
     obs = venv.reset()
     for block in range(0, args.steps, args.block):
@@ -120,13 +127,19 @@ def main():
             obs, _, dones, _ = venv.step(a)
             seconds["env"] += time.perf_counter() - t0
             resets += int(dones.sum())
-            starts[-1] += (ph.state.copy(), dones)
+            starts[-1] += (ph.state.copy(), dones, a, obs.copy())
+        if other is not None:  # the same steps in the other slot count: the same trajectories, bit for bit
+            for *_, a, obs_env in starts:
+                t0 = time.perf_counter()
+                obs_other = other.step(a)[0]
+                seconds["other"] += time.perf_counter() - t0
+                assert np.array_equal(obs_other, obs_env), "the other slot count changed the trajectories"
         for k, raw in raws.items():  # the same steps back to back, from the env's own states
-            for state, warm, ctrl, after, dones in starts:
+            for state, warm, ctrl, after, dones, *_ in starts:
                 seconds[k] += raw.step(state.copy(), warm.copy(), ctrl)
                 if k == "rollout":  # the replays reproduce the env's physics exactly (rows not reset)
                     assert np.array_equal(raw.out[~dones, -1], after[~dones]), "raw and env physics differ"
-    rate = {k: args.steps * n / s for k, s in seconds.items()}
+    rate = {k: args.steps * n / s for k, s in seconds.items() if s > 0}
     raw = max(rate["rollout"], rate["mj_step"])
     print(f"envs {n}, threads {args.threads}, {args.steps} control steps in blocks of {args.block}: raw physics rollout "
           f"{rate['rollout']:,.0f} / mj_step threads {rate['mj_step']:,.0f} control steps/s "
@@ -137,6 +150,9 @@ def main():
     print(f"  physics share of the batched env's step time: {venv.physics_seconds / seconds['env']:.2f}; "
           f"actions: {'policy ' + args.policy if args.policy else 'random'}, "
           f"one reset per {args.steps * n / max(resets, 1):.0f} env steps")
+    if other is not None:
+        print(f"  env with {other.task.n_slots} stone bodies on the same steps: {rate['other']:,.0f} control steps/s; "
+              f"env ({venv.task.n_slots} slots) / it: {rate['env'] / rate['other']:.2f}")
 
 
 if __name__ == "__main__":

@@ -304,3 +304,76 @@ def test_a_diverging_simulation_ends_the_episode():
     venv.physics.state[1, 1 + venv.model.nq:] = 1e9  # env 1 diverges, env 0 carries on
     _, _, done, _ = venv.step(np.zeros((2, 21)))
     assert done.tolist() == [False, True]
+
+
+def _hop_along(step, place, target, stones_to_reach: int, max_steps: int = 60) -> list[np.ndarray]:
+    """Drop the body onto each target stone in turn (``place(top)``), stepping zero torques
+    until the target advances; -> every observation on the way."""
+    seen = []
+    while target() <= stones_to_reach:
+        k = target()
+        place(k)
+        for _ in range(max_steps):
+            seen.append(step())
+            if target() != k:
+                break
+        assert target() == k + 1, f"stone {k} was not reached by dropping onto it"
+    return seen
+
+
+def _hop_single(env, stones_to_reach):
+    def place(k):
+        top = env.stone_tops[k]
+        env.data.qpos[0:2], env.data.qpos[2] = top[:2], 1.33 + top[2]
+        env.data.qvel[:] = 0.0
+        mujoco.mj_forward(env.model, env.data)
+    return _hop_along(lambda: env.step(np.zeros(21))[0], place, lambda: env.target, stones_to_reach)
+
+
+def test_stone_slots_recycle_exactly_like_one_body_per_stone():
+    # 8 slots recycled along the sequence (stones.py, "Stone slots") against a model with a
+    # body for each of the 40 stones: bit-identical observations over 14 arrivals, and each
+    # slot holds the stone the window says.
+    from chunkrl.envs.humanoid_stones.env import XML, load_model
+    slots = HumanoidStonesEnv(curriculum_level=5)
+    full = HumanoidStonesEnv(curriculum_level=5, model=load_model(XML, n_slots=stones.N_STONES))
+    assert slots.task.n_slots == stones.N_SLOTS == 8 and full.task.n_slots == 40
+    assert slots.model.ngeom == full.model.ngeom - 32
+    slots.reset(seed=21), full.reset(seed=21)
+    a = _hop_single(slots, 14)
+    b = _hop_single(full, 14)
+    np.testing.assert_array_equal(np.array(a), np.array(b))
+    t = slots.task
+    k = slots.target
+    for i in range(k - stones.BEHIND, k - stones.BEHIND + stones.N_SLOTS):
+        np.testing.assert_array_equal(slots.data.mocap_pos[t.stone_mocap[i % 8]], t.stone_pos[0, i])
+        np.testing.assert_array_equal(slots.data.mocap_quat[t.stone_mocap[i % 8]], t.stone_quat[0, i])
+    # past the sequence's end a slot is parked far below, not left behind as a stale stone
+    t.target[0] = stones.N_STONES - 2
+    mocap, pos, _ = t.recycle(np.array([0]))
+    assert mocap[0] == t.stone_mocap[(stones.N_STONES - 2 - stones.BEHIND + 7) % 8] and pos[0, 2] == -100.0
+
+
+def test_vec_env_moves_the_stone_slots_like_the_single_env():
+    venv = HumanoidStonesVecEnv(2, seed=5, curriculum_level=4, threads=2)
+    venv.reset()
+    def place(k):
+        for i in range(2):
+            top = venv.task.top[i, k]
+            venv.physics.qpos[i, 0:2], venv.physics.qpos[i, 2] = top[:2], 1.33 + top[2]
+            venv.physics.qvel[i] = 0.0
+        venv.physics.warmstart[:] = 0.0
+
+    def step():
+        obs, _, done, _ = venv.step(np.zeros((2, 21)))
+        assert not done.any()
+        return obs[0]
+
+    a = _hop_along(step, place, lambda: int(venv.task.target[0]), 10)
+    assert venv.task.target[1] == 11  # row 1 went along on its own stones
+    ph, t = venv.physics, venv.task
+    nu, nm = venv.model.nu, venv.model.nmocap
+    for i in range(11 - stones.BEHIND, 11 - stones.BEHIND + 8):
+        m = t.stone_mocap[i % 8]
+        np.testing.assert_array_equal(ph.control[:, :, nu + 3 * m:nu + 3 * m + 3], np.repeat(t.stone_pos[:, i, None], 4, 1))
+    assert len(a) > 10

@@ -37,16 +37,21 @@ XML = Path(__file__).with_name("humanoid.xml")
 __all__ = ["XML", "SUBSTEPS", "HumanoidStonesEnv", "load_model", "step_outputs"]
 
 
-def step_outputs(task: StonesTask, physics: BatchPhysics, actions: np.ndarray):
-    """Shared by the single and the batched env: read physics, reward, observe, flag non-finite."""
+def step_outputs(task: StonesTask, physics: BatchPhysics, actions: np.ndarray, data: mujoco.MjData | None = None):
+    """Shared by the single and the batched env: read physics, reward, observe, flag non-finite,
+    and move the stone slots of the rows whose target advanced (``data``: the single env's MjData)."""
     # MuJoCo resets a diverging simulation by itself (warning BADQACC) and carries on from
     # qpos0, so a NaN check alone misses it: ``physics.complete`` (the clock advanced by all
     # substeps) catches it.
     with np.errstate(invalid="ignore", over="ignore"):
         ph = task.read(physics)
         finite = physics.complete & np.isfinite(ph.qpos).all(axis=1) & np.isfinite(ph.qvel).all(axis=1)
+        target = task.target.copy()
         reward, terms, fell, truncated = task.reward(ph, actions)
         obs = task.observe(ph)
+    advanced = np.flatnonzero(task.target != target)
+    if advanced.size:
+        physics.set_mocap(advanced, *task.recycle(advanced), data=data)
     if not finite.all():  # a non-finite state ends the episode (allsteps.md)
         bad = ~finite
         obs[bad] = 0.0
@@ -125,7 +130,7 @@ class HumanoidStonesEnv(gym.Env):
         self.physics.load(0, self.data, warmstart=False)  # picks up edits of self.data since the last step
         self.physics.step(a[None], data=self.data)
         self.task.steps[0] += 1
-        obs, reward, terms, fell, truncated, finite, _ = step_outputs(self.task, self.physics, a[None])
+        obs, reward, terms, fell, truncated, finite, _ = step_outputs(self.task, self.physics, a[None], self.data)
         info = {"reward_terms": {k: float(terms[k][0]) for k in TERMS}, "stones_reached": self.target - 1,
                 "fell": bool(fell[0]), "curriculum_level": self.curriculum_level}
         if not finite[0]:

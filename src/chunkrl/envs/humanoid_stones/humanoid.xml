@@ -4,7 +4,9 @@
      between the thesis's 59 kg and ALLSTEPS's "about 60".
      Body geoms (contype 2, conaffinity 1) collide with stones (contype 1, conaffinity 2) but not
      with each other, except the explicit left/right leg pairs below (PyBullet skipped all
-     ancestor pairs; skipping all self-contacts but leg-leg is our simplification). -->
+     ancestor pairs; skipping all self-contacts but leg-leg is our simplification).
+     The stones (mocap boxes of class "stone") are appended by physics.load_model, which
+     chooses how many stone slots the model has. -->
 <mujoco model="allsteps_humanoid">
   <compiler angle="degree" inertiafromgeom="true" autolimits="true"/>
   <option timestep="0.004166666666666667" gravity="0 0 -9.81" integrator="implicitfast"/>
@@ -95,126 +97,6 @@
         </body>
         </body>
       </body>
-    </body>
-    <body name="stone0" mocap="true" pos="0.00 0 -0.125">
-      <geom name="stone0" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
-    </body>
-    <body name="stone1" mocap="true" pos="0.80 0 -0.125">
-      <geom name="stone1" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
-    </body>
-    <body name="stone2" mocap="true" pos="1.60 0 -0.125">
-      <geom name="stone2" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
-    </body>
-    <body name="stone3" mocap="true" pos="2.40 0 -0.125">
-      <geom name="stone3" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
-    </body>
-    <body name="stone4" mocap="true" pos="3.20 0 -0.125">
-      <geom name="stone4" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
-    </body>
-    <body name="stone5" mocap="true" pos="4.00 0 -0.125">
-      <geom name="stone5" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
-    </body>
-    <body name="stone6" mocap="true" pos="4.80 0 -0.125">
-      <geom name="stone6" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
-    </body>
-    <body name="stone7" mocap="true" pos="5.60 0 -0.125">
-      <geom name="stone7" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
-    </body>
-    <body name="stone8" mocap="true" pos="6.40 0 -0.125">
-      <geom name="stone8" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
-    </body>
-    <body name="stone9" mocap="true" pos="7.20 0 -0.125">
-      <geom name="stone9" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
-    </body>
-    <body name="stone10" mocap="true" pos="8.00 0 -0.125">
-      <geom name="stone10" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
-    </body>
-    <body name="stone11" mocap="true" pos="8.80 0 -0.125">
-      <geom name="stone11" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
-    </body>
-    <body name="stone12" mocap="true" pos="9.60 0 -0.125">
-      <geom name="stone12" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
-    </body>
-    <body name="stone13" mocap="true" pos="10.40 0 -0.125">
-      <geom name="stone13" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
-    </body>
-    <body name="stone14" mocap="true" pos="11.20 0 -0.125">
-      <geom name="stone14" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
-    </body>
-    <body name="stone15" mocap="true" pos="12.00 0 -0.125">
-      <geom name="stone15" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
-    </body>
-    <body name="stone16" mocap="true" pos="12.80 0 -0.125">
-      <geom name="stone16" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
-    </body>
-    <body name="stone17" mocap="true" pos="13.60 0 -0.125">
-      <geom name="stone17" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
-    </body>
-    <body name="stone18" mocap="true" pos="14.40 0 -0.125">
-      <geom name="stone18" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
-    </body>
-    <body name="stone19" mocap="true" pos="15.20 0 -0.125">
-      <geom name="stone19" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
-    </body>
-    <body name="stone20" mocap="true" pos="16.00 0 -0.125">
-      <geom name="stone20" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
-    </body>
-    <body name="stone21" mocap="true" pos="16.80 0 -0.125">
-      <geom name="stone21" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
-    </body>
-    <body name="stone22" mocap="true" pos="17.60 0 -0.125">
-      <geom name="stone22" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
-    </body>
-    <body name="stone23" mocap="true" pos="18.40 0 -0.125">
-      <geom name="stone23" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
-    </body>
-    <body name="stone24" mocap="true" pos="19.20 0 -0.125">
-      <geom name="stone24" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
-    </body>
-    <body name="stone25" mocap="true" pos="20.00 0 -0.125">
-      <geom name="stone25" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
-    </body>
-    <body name="stone26" mocap="true" pos="20.80 0 -0.125">
-      <geom name="stone26" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
-    </body>
-    <body name="stone27" mocap="true" pos="21.60 0 -0.125">
-      <geom name="stone27" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
-    </body>
-    <body name="stone28" mocap="true" pos="22.40 0 -0.125">
-      <geom name="stone28" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
-    </body>
-    <body name="stone29" mocap="true" pos="23.20 0 -0.125">
-      <geom name="stone29" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
-    </body>
-    <body name="stone30" mocap="true" pos="24.00 0 -0.125">
-      <geom name="stone30" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
-    </body>
-    <body name="stone31" mocap="true" pos="24.80 0 -0.125">
-      <geom name="stone31" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
-    </body>
-    <body name="stone32" mocap="true" pos="25.60 0 -0.125">
-      <geom name="stone32" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
-    </body>
-    <body name="stone33" mocap="true" pos="26.40 0 -0.125">
-      <geom name="stone33" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
-    </body>
-    <body name="stone34" mocap="true" pos="27.20 0 -0.125">
-      <geom name="stone34" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
-    </body>
-    <body name="stone35" mocap="true" pos="28.00 0 -0.125">
-      <geom name="stone35" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
-    </body>
-    <body name="stone36" mocap="true" pos="28.80 0 -0.125">
-      <geom name="stone36" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
-    </body>
-    <body name="stone37" mocap="true" pos="29.60 0 -0.125">
-      <geom name="stone37" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
-    </body>
-    <body name="stone38" mocap="true" pos="30.40 0 -0.125">
-      <geom name="stone38" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.55 0.5 0.45 1"/>
-    </body>
-    <body name="stone39" mocap="true" pos="31.20 0 -0.125">
-      <geom name="stone39" class="stone" type="box" size="0.25 0.375 0.125" rgba="0.65 0.5 0.45 1"/>
     </body>
   </worldbody>
   <contact>

@@ -24,38 +24,53 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from chunkrl.envs.humanoid_stones.stones import N_STONES
+from chunkrl.envs.humanoid_stones.stones import N_SLOTS, STONE_HALF
 
 SUBSTEPS = 4  # physics steps of 1/240 s per control step
 FEET = ("right_foot", "left_foot")
 ROOT = "chest"
 FULLPHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
-# Sensor layout written by load_model and read by StonesTask.read.
+# Sensor layout written by load_model and read by StonesTask.read; the contact counts follow.
 SENSOR_ROOT_POS, SENSOR_FEET_POS, SENSOR_ROOT_QUAT = slice(0, 3), slice(3, 9), slice(9, 13)
-SENSOR_CONTACTS = slice(13, 13 + 2 * N_STONES)  # (foot, stone) contact counts, foot-major
-N_SENSORDATA = SENSOR_CONTACTS.stop
+SENSOR_CONTACTS_START = 13
 CONTROL = int(mujoco.mjtState.mjSTATE_CTRL.value | mujoco.mjtState.mjSTATE_MOCAP_POS.value
               | mujoco.mjtState.mjSTATE_MOCAP_QUAT.value)
 
 
-def load_model(xml_path) -> mujoco.MjModel:
-    """The humanoid model plus the sensors the task reads (the sensor order ``StonesTask.read`` expects).
+def sensor_contacts(n_slots: int) -> slice:
+    """Where the (foot, stone slot) contact counts lie in sensordata, foot-major (2 x n_slots)."""
+    return slice(SENSOR_CONTACTS_START, SENSOR_CONTACTS_START + 2 * n_slots)
 
-    framepos of the root and both feet (3 x 3), framequat of the root (4) — of the body frames
-    ("xbody": objtype "body" would be the inertial frames) —, then one contact
-    sensor per (foot, stone) counting their contacts (2 x N_STONES). Sensors only read the
-    state, so physics is unchanged; they are added here rather than in the MJCF so that
-    the file stays the body and the stones.
+
+def load_model(xml_path, n_slots: int = N_SLOTS, sensors: bool = True) -> mujoco.MjModel:
+    """The humanoid of ``xml_path`` plus ``n_slots`` stone slots and (``sensors``) the task's sensors.
+
+    Stones: mocap boxes "stone0".."stone{n_slots-1}", the last bodies, which the task
+    recycles along the sequence (stones.py, "Stone slots"). Sensors, in the order
+    ``StonesTask.read`` expects: framepos of the root and both feet (3 x 3), framequat of
+    the root (4) — of the body frames ("xbody": objtype "body" would be the inertial
+    frames) —, then one contact sensor per (foot, slot) counting their contacts
+    (2 x n_slots). Sensors only read the state, so physics is unchanged; both are added
+    here so that the file stays the body.
     """
+    if n_slots < 1:
+        raise ValueError(f"n_slots must be >= 1, got {n_slots}")
     text = open(xml_path).read()
-    lines = [f'<framepos objtype="xbody" objname="{b}"/>' for b in (ROOT, *FEET)]
-    lines.append(f'<framequat objtype="xbody" objname="{ROOT}"/>')
-    lines += [f'<contact body1="{f}" geom2="stone{k}" num="1" data="found"/>' for f in FEET for k in range(N_STONES)]
-    sensors = "<sensor>\n" + "\n".join(lines) + "\n</sensor>\n"
-    if "<sensor" in text:
-        raise ValueError(f"{xml_path} already declares sensors; load_model adds its own")
-    model = mujoco.MjModel.from_xml_string(text.replace("</mujoco>", sensors + "</mujoco>"))
-    assert model.nsensordata == N_SENSORDATA, "sensor layout constants out of step with the sensors written"
+    if "<sensor" in text or 'name="stone' in text:
+        raise ValueError(f"{xml_path} already declares sensors or stones; load_model adds its own")
+    size = " ".join(f"{h:g}" for h in STONE_HALF)
+    stones = "".join(f'    <body name="stone{k}" mocap="true" pos="{0.8 * k:.2f} 0 {-STONE_HALF[2]:g}">\n'
+                     f'      <geom name="stone{k}" class="stone" type="box" size="{size}" '
+                     f'rgba="{0.55 + 0.1 * (k % 2):.2f} 0.5 0.45 1"/>\n    </body>\n' for k in range(n_slots))
+    text = text.replace("  </worldbody>", stones + "  </worldbody>")
+    if sensors:
+        lines = [f'<framepos objtype="xbody" objname="{b}"/>' for b in (ROOT, *FEET)]
+        lines.append(f'<framequat objtype="xbody" objname="{ROOT}"/>')
+        lines += [f'<contact body1="{f}" geom2="stone{k}" num="1" data="found"/>' for f in FEET for k in range(n_slots)]
+        text = text.replace("</mujoco>", "<sensor>\n" + "\n".join(lines) + "\n</sensor>\n</mujoco>")
+    model = mujoco.MjModel.from_xml_string(text)
+    if sensors:
+        assert model.nsensordata == sensor_contacts(n_slots).stop, "sensor layout constants out of step"
     return model
 
 
@@ -123,6 +138,23 @@ class BatchPhysics:
         # Rollout stops a trajectory at its first warning (and BADQACC resets time to 0),
         # so a step that did not advance the clock by SUBSTEPS dt did not simulate normally.
         self.complete = np.abs(self.time - (t0 + SUBSTEPS * self._dt)) < 0.5 * self._dt
+
+    def set_mocap(self, rows: np.ndarray, mocap: np.ndarray, pos: np.ndarray, quat: np.ndarray,
+                  data: mujoco.MjData | None = None) -> None:
+        """Move mocap body ``mocap[j]`` of row ``rows[j]`` to ``pos[j]``, ``quat[j]`` from the next step on.
+
+        ``data`` (n = 1 only): the MjData stepped by :meth:`step`, which is the source of the
+        row's controls at each single-env step, so it is moved too.
+        """
+        nu, nm = self.nu, self.model.nmocap
+        for k in range(3):
+            self.control[rows, :, nu + 3 * mocap + k] = pos[:, None, k]
+        for k in range(4):
+            self.control[rows, :, nu + 3 * nm + 4 * mocap + k] = quat[:, None, k]
+        if data is not None:
+            if self.n != 1:
+                raise ValueError("moving stones in a given MjData needs n = 1")
+            data.mocap_pos[mocap], data.mocap_quat[mocap] = pos, quat
 
     # ---- moving rows between arrays and MjData ------------------------------------------
     def load(self, i: int, data: mujoco.MjData, warmstart: bool = True) -> None:

@@ -10,6 +10,15 @@ untilted stones at r = 0.725 m and level 5 the paper's full ranges.
 Our simplification: the whole sequence is drawn at reset from the env's RNG (one seed,
 one layout) instead of redrawing "the stone after next" on each arrival; for a uniform
 curriculum the distribution is the same.
+
+Stone slots: like ALLSTEPS (32 stones recycled), the simulator holds fewer bodies than the
+sequence has stones. Stone i lives in slot i % N_SLOTS while the target k has
+k - BEHIND <= i < k - BEHIND + N_SLOTS: the two stones behind the target (the trailing
+foot can still be on k - 2 just after an arrival), the target and the five after it (the
+observation shows two). On each arrival the slot of stone k - BEHIND - 1 takes the new
+stone at the window's front. 8 slots instead of 40 stones: the env's physics, task
+sensors included, 26.1 -> 21.2 us per substep (-19 %; 1500 steps of the level-3 expert
+replayed on one core, trainer paused); the same bodies touched, so the same physics.
 """
 
 from __future__ import annotations
@@ -29,6 +38,9 @@ ZIGZAG = 20.0  # deg, alternating left/right
 FORWARD_CLAMP = (0.625, 1.5)  # m
 MAX_LEVEL = 5
 N_FLAT = 3  # stone 0 under the feet and stones 1-2 are flat
+N_SLOTS = 8  # stone bodies in the simulator (see "Stone slots")
+BEHIND = 2  # stones kept behind the target
+PARKED = np.array([0.0, 0.0, -100.0])  # where a slot waits once the sequence has no stone for it
 
 
 @dataclass(frozen=True)

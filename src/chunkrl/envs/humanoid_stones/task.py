@@ -14,9 +14,9 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from chunkrl.envs.humanoid_stones.physics import (N_SENSORDATA, SENSOR_CONTACTS, SENSOR_FEET_POS, SENSOR_ROOT_POS,
-                                                  SENSOR_ROOT_QUAT, BatchPhysics)
-from chunkrl.envs.humanoid_stones.stones import N_STONES, make_layout, stone_poses
+from chunkrl.envs.humanoid_stones.physics import (SENSOR_FEET_POS, SENSOR_ROOT_POS, SENSOR_ROOT_QUAT, BatchPhysics,
+                                                  sensor_contacts)
+from chunkrl.envs.humanoid_stones.stones import BEHIND, N_STONES, PARKED, make_layout, stone_poses
 
 CONTROL_HZ = 60.0
 MAX_STEPS = 1000
@@ -50,7 +50,7 @@ class Physics:
     root_pos: np.ndarray  # (N, 3)
     root_quat: np.ndarray  # (N, 4) w, x, y, z
     feet_pos: np.ndarray  # (N, 2, 3) right, left
-    touch: np.ndarray  # (N, 2) bool: foot on any stone
+    touch: np.ndarray  # (N, 2) bool: foot on any stone (in a slot)
     touch_target: np.ndarray  # (N,) bool: a foot on the env's target stone
     ang: np.ndarray  # (N, 3) root roll, pitch, yaw
     height: np.ndarray  # (N,) root height above the lowest foot (obs[0] and the "tall" rule)
@@ -82,14 +82,24 @@ class StonesTask:
         self.lo, self.hi = m.jnt_range[hinges, 0], m.jnt_range[hinges, 1]
         body = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
         self.root = body("chest")
-        if m.nsensordata != N_SENSORDATA:
+        self.n_slots = 0  # stone slots (stones.py, "Stone slots"): bodies stone0, stone1, ...
+        while body(f"stone{self.n_slots}") >= 0:
+            self.n_slots += 1
+        if self.n_slots < BEHIND + 3:
+            raise ValueError(f"the task needs >= {BEHIND + 3} stone slots (behind, target, next); "
+                             f"the model has {self.n_slots}: build it with physics.load_model()")
+        self.contacts = sensor_contacts(self.n_slots)
+        if m.nsensordata != self.contacts.stop:
             raise ValueError("the task reads the sensors of physics.load_model(); this model has "
-                             f"{m.nsensordata} sensor values, expected {N_SENSORDATA}")
-        self.stone_mocap = np.array([m.body_mocapid[body(f"stone{i}")] for i in range(N_STONES)])
+                             f"{m.nsensordata} sensor values, expected {self.contacts.stop}")
+        self.stone_mocap = np.array([m.body_mocapid[body(f"stone{j}")] for j in range(self.n_slots)])
+        """(n_slots,) mocap index of each slot's body."""
         self.level = np.full(n, int(level))
         self.top = np.zeros((n, N_STONES, 3))
         self.tilt = np.zeros((n, N_STONES, 2))
         self.stone_yaw = np.zeros((n, N_STONES))
+        self.stone_pos = np.zeros((n, N_STONES, 3))  # box centres and quaternions of the sequence
+        self.stone_quat = np.zeros((n, N_STONES, 4))
         self.target = np.ones(n, np.int64)
         self.contact_run = np.zeros(n, np.int64)
         self.bonus_paid = np.zeros(n, bool)
@@ -108,9 +118,9 @@ class StonesTask:
         """
         rows = self._rows if rows is None else rows
         s, n = physics.sensordata[rows], len(rows)
-        counts = s[:, SENSOR_CONTACTS].reshape(n, 2, N_STONES) > 0  # (n, foot, stone)
+        counts = s[:, self.contacts].reshape(n, 2, self.n_slots) > 0  # (n, foot, slot)
         touch = counts.any(axis=2)
-        touch_target = counts[np.arange(n), :, self.target[rows]].any(axis=1)
+        touch_target = counts[np.arange(n), :, self.target[rows] % self.n_slots].any(axis=1)
         qpos, root, quat = physics.qpos[rows], s[:, SENSOR_ROOT_POS], s[:, SENSOR_ROOT_QUAT]
         feet = s[:, SENSOR_FEET_POS].reshape(n, 2, 3)
         return Physics(qpos, physics.qvel[rows], root, quat, feet, touch, touch_target,
@@ -122,7 +132,12 @@ class StonesTask:
         mujoco.mj_resetData(self.model, data)
         layout = make_layout(int(self.level[i]), rng)
         self.top[i], self.tilt[i], self.stone_yaw[i] = layout.top, layout.tilt, layout.yaw
-        data.mocap_pos[self.stone_mocap], data.mocap_quat[self.stone_mocap] = stone_poses(layout)
+        self.stone_pos[i], self.stone_quat[i] = stone_poses(layout)
+        # Slot j holds stone j: the window of target 1 (stones -1..n_slots-2, slot n_slots-1
+        # taking stone n_slots-1 early, as the first arrival would).
+        k = np.arange(self.n_slots)
+        data.mocap_pos[self.stone_mocap] = np.where((k < N_STONES)[:, None], self.stone_pos[i, np.minimum(k, N_STONES - 1)], PARKED)
+        data.mocap_quat[self.stone_mocap] = self.stone_quat[i, np.minimum(k, N_STONES - 1)]
         q = data.qpos[self.qadr] + rng.uniform(-INIT_QPOS_NOISE, INIT_QPOS_NOISE, len(self.qadr))
         data.qpos[self.qadr] = np.clip(q, self.lo, self.hi)
         data.qvel[:] = rng.uniform(-INIT_QVEL_NOISE, INIT_QVEL_NOISE, self.model.nv)
@@ -132,6 +147,15 @@ class StonesTask:
         self.since_progress[i] = 0
         d = self.top[i, 2, :2] - data.xpos[self.root][:2]  # progress is measured to the stone after the target
         self.prev_dist[i] = float(np.hypot(d[0], d[1]))
+
+    def recycle(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For rows whose target has just advanced: (mocap index, box centre, quaternion) of the
+        slot that now takes the stone at the window's front (stones.py, "Stone slots")."""
+        i = self.target[rows] - BEHIND + self.n_slots - 1
+        have = i < N_STONES
+        j = np.minimum(i, N_STONES - 1)
+        pos = np.where(have[:, None], self.stone_pos[rows, j], PARKED)
+        return self.stone_mocap[i % self.n_slots], pos, self.stone_quat[rows, j]
 
     # ---- maths ------------------------------------------------------------------------------------
     def _stone(self, k: np.ndarray) -> np.ndarray:
@@ -201,8 +225,8 @@ class StonesTask:
         return reward, terms, fell, truncated
 
     # ---- snapshot of one row -----------------------------------------------------------------
-    _FIELDS = ("level", "top", "tilt", "stone_yaw", "target", "contact_run", "bonus_paid", "steps", "prev_dist",
-               "since_progress")
+    _FIELDS = ("level", "top", "tilt", "stone_yaw", "stone_pos", "stone_quat", "target", "contact_run", "bonus_paid",
+               "steps", "prev_dist", "since_progress")
 
     def get_row(self, i: int) -> dict:
         return {k: np.copy(getattr(self, k)[i]) for k in self._FIELDS}

@@ -20,15 +20,16 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from chunkrl.envs.humanoid_stones.env import XML, HumanoidStonesEnv, load_model, step_outputs
 from chunkrl.envs.humanoid_stones.physics import BatchPhysics
+from chunkrl.envs.humanoid_stones.stones import N_SLOTS
 from chunkrl.envs.humanoid_stones.task import TERMS, StonesTask
 
 
 class HumanoidStonesVecEnv(VecEnv):
     def __init__(self, num_envs: int, seed: int = 0, curriculum_level: int = 0, threads: int = 2,
-                 stall_steps: int | None = None):
+                 stall_steps: int | None = None, n_slots: int = N_SLOTS):
         if num_envs < 1 or threads < 1:
             raise ValueError("num_envs and threads must be >= 1")
-        self.model = load_model(XML)
+        self.model = load_model(XML, n_slots)  # n_slots: stone bodies (stones.py, "Stone slots")
         self.physics = BatchPhysics(self.model, num_envs, threads)
         self._scratch = mujoco.MjData(self.model)  # resets are built here, then loaded into a row
         self.task = StonesTask(self.model, num_envs, curriculum_level, stall_steps)
