@@ -377,3 +377,23 @@ def test_vec_env_moves_the_stone_slots_like_the_single_env():
         m = t.stone_mocap[i % 8]
         np.testing.assert_array_equal(ph.control[:, :, nu + 3 * m:nu + 3 * m + 3], np.repeat(t.stone_pos[:, i, None], 4, 1))
     assert len(a) > 10
+
+
+def test_failures_by_step_type_count_the_stone_each_episode_went_for():
+    from chunkrl.evaluation.evaluate import EpisodeLog, failures_by_step
+    logs = [EpisodeLog(1.0, 10, 10, 0, True, 2, (0.0, 0.2, -0.3)),  # reached flat and up, fell on a step down
+            EpisodeLog(1.0, 1000, 1000, 0, False, 1, (0.1, 0.0)),  # out of time on its way to a flat stone
+            EpisodeLog(1.0, 5, 5, 0, True, 0, (0.04,))]  # fell before the first (flat: |dz| <= 5 cm)
+    f = failures_by_step(logs)
+    assert f["up"] == {"attempts": 2, "failures": 0, "rate": 0.0}
+    assert f["down"] == {"attempts": 1, "failures": 1, "rate": 1.0}
+    assert f["flat"] == {"attempts": 2, "failures": 1, "rate": 0.5}
+    # the env reports the height change onto each stone it went for at the episode's end
+    env = HumanoidStonesEnv(curriculum_level=5)
+    env.reset(seed=3)
+    while True:
+        _, _, term, trunc, info = env.step(np.zeros(21))  # collapses: a fall on the way to stone 1
+        if term or trunc:
+            break
+        assert "stone_dz" not in info
+    assert term and info["stone_dz"] == [env.stone_tops[1, 2] - env.stone_tops[0, 2]]

@@ -74,6 +74,10 @@ def cmd_evaluate(args) -> int:
     norm = f", normalised {summary['normalized_mean']:.3f} +- {summary['normalized_stderr']:.3f}" if "normalized_mean" in summary else ""
     print(f"{desc['policy']} [{desc['executor']}]: return {summary['mean']:.2f} +- {summary['stderr']:.2f} "
           f"over {summary['episodes']} episodes{norm}; {summary['control_hz']:.2f} Hz; -> {path}")
+    if "fall_rate" in summary:
+        steps = "; ".join(f"{k} {v['failures']}/{v['attempts']}" for k, v in summary.get("failures_by_step", {}).items())
+        print(f"  fall rate {summary['fall_rate']:.2f}, {summary['mean_stones_reached']:.2f} stones per episode, "
+              f"{summary['mean_length']:.0f} steps; failed / attempted stones by step (> 5 cm up, down, flat): {steps}")
     return 0
 
 

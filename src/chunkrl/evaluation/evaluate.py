@@ -23,6 +23,31 @@ class EpisodeLog:
     terminated: bool
     stones_reached: int | None = None
     """Humanoid stepping stones: stones reached by the episode's end."""
+    stone_dz: tuple[float, ...] | None = None
+    """Humanoid: height change (m) onto each stone the episode went for; the last was not
+    reached (it failed there if ``terminated``)."""
+
+STEP_CLASS_DZ = 0.05  # m: a step up / down is a height change of more than this
+
+
+def failures_by_step(episodes: list[EpisodeLog]) -> dict:
+    """Per step type (up / down > 5 cm, flat otherwise): stones attempted, failed (the episode
+    ended in a fall on its way there) and the failure rate. An episode that ran out of time
+    did not fail its last stone, nor did it finish attempting it, so that stone is not counted."""
+    out = {k: {"attempts": 0, "failures": 0} for k in ("up", "down", "flat")}
+    for e in episodes:
+        if e.stone_dz is None or not e.stone_dz:
+            continue
+        dz = np.asarray(e.stone_dz)
+        kinds = np.where(dz > STEP_CLASS_DZ, "up", np.where(dz < -STEP_CLASS_DZ, "down", "flat"))
+        done = kinds if e.terminated else kinds[:-1]
+        for k in done:
+            out[str(k)]["attempts"] += 1
+        if e.terminated:
+            out[str(kinds[-1])]["failures"] += 1
+    for v in out.values():
+        v["rate"] = v["failures"] / v["attempts"] if v["attempts"] else None
+    return out
 
 
 @dataclass(frozen=True)
@@ -57,6 +82,8 @@ class EvalResult:
         if stones:
             out["mean_stones_reached"] = float(np.mean(stones))
             out["fall_rate"] = out["terminations"] / len(self.episodes)
+        if any(e.stone_dz is not None for e in self.episodes):
+            out["failures_by_step"] = failures_by_step(self.episodes)
         if reference is not None:
             ref, exp = reference["reference"]["mean"], reference["expert"]["mean"]
             out["normalized_mean"] = normalise(s.mean, ref, exp)
@@ -90,7 +117,8 @@ def run_episodes(env: gym.Env, executor: Executor, episodes: int, seed: int,
             if term or trunc:
                 break
         logs.append(EpisodeLog(ret, n, executor.stats.queries - q0, executor.stats.chunk_actions - c0, bool(term),
-                               info.get("stones_reached")))
+                               info.get("stones_reached"),
+                               tuple(info["stone_dz"]) if "stone_dz" in info else None))
     return EvalResult(logs, env_control_hz(env))
 
 

@@ -135,6 +135,10 @@ class HumanoidStonesEnv(gym.Env):
                 "fell": bool(fell[0]), "curriculum_level": self.curriculum_level}
         if not finite[0]:
             info["nonfinite"] = True
+        if fell[0] or truncated[0]:
+            # Height change onto each stone the episode went for (stones 1 .. target; the last
+            # is the one it was on its way to when it ended): for failure counts by step type.
+            info["stone_dz"] = np.diff(self.task.top[0, :self.target + 1, 2]).tolist()
         return obs[0], float(reward[0]), bool(fell[0]), bool(truncated[0]), info
 
     # ---- exact save / restore ------------------------------------------------------------
