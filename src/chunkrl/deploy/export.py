@@ -12,8 +12,6 @@ a probe batch, measured at export (an export that does not reproduce torch is an
 from __future__ import annotations
 
 import hashlib
-import os
-import shutil
 import time
 import warnings
 from pathlib import Path
@@ -24,7 +22,7 @@ from torch import nn
 
 from chunkrl.deploy.runtime import FORMAT
 from chunkrl.errors import ChunkRLError
-from chunkrl.nets import atomic_write_json
+from chunkrl.nets import atomic_dir, atomic_write_json
 
 TOLERANCE = 1e-4
 """Largest |ONNX - torch| accepted on the probe batch, relative to the largest |output| when that
@@ -108,18 +106,8 @@ def export_bundle(out: Path, policy_dir: Path, expert_path: Path | None = None, 
             raise ChunkRLError(f"the policy observes ({policy.obs_dim},), the env {env.observation_space.shape}")
         resets = [np.asarray(env.reset(seed=probe_seed + i)[0], np.float32) for i in range(32)]
         probe = np.concatenate([np.stack(resets), probe[:32]])
-    out.parent.mkdir(parents=True, exist_ok=True)
-    final, out = out, out.with_name(f".{out.name}.partial-{os.getpid()}")  # built aside, moved in whole
-    shutil.rmtree(out, ignore_errors=True)
-    out.mkdir()
-    try:
-        manifest = _write_bundle(out, policy, Path(policy_dir), probe, expert_path, value_dir, env)
-        if final.exists():
-            final.rmdir()  # empty, checked above
-        os.replace(out, final)
-    except BaseException:
-        shutil.rmtree(out, ignore_errors=True)
-        raise
+    with atomic_dir(out) as tmp:  # built aside, moved in whole (an empty ``out`` is replaced)
+        manifest = _write_bundle(tmp, policy, Path(policy_dir), probe, expert_path, value_dir, env)
     return manifest
 
 

@@ -13,8 +13,6 @@ did not finish is run again from its start.
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -93,18 +91,11 @@ def run_cell_isolated(cell: Cell, expert_files: dict[str, bytes]) -> dict:
 
 def write_cell(out: Path, done: dict) -> Path:
     """Write a finished cell's files under ``out``: built beside it, renamed in whole."""
+    from chunkrl.nets import atomic_dir
+
     dest = Path(out) / done["name"]
-    tmp = dest.with_name(f".{dest.name}.partial-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    try:
+    with atomic_dir(dest) as tmp:  # replaces an interrupted local attempt of the same cell
         unpack_files(done["files"], tmp)
-        if dest.exists():
-            shutil.rmtree(dest)  # an interrupted local attempt of the same cell
-        os.replace(tmp, dest)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return dest
 
 

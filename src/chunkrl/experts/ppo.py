@@ -362,11 +362,10 @@ def ship_run(run: Path, dest: Path, episodes: int) -> dict:
     is built beside ``dest`` and swapped in whole, so a failure leaves the old one.
     """
     import shutil
-    import tempfile
 
     from stable_baselines3 import PPO
 
-    from chunkrl.nets import atomic_write_json
+    from chunkrl.nets import atomic_dir, atomic_write_json
 
     run, dest = Path(run), Path(dest)
     ckpt = run / "model.zip"
@@ -376,10 +375,7 @@ def ship_run(run: Path, dest: Path, episodes: int) -> dict:
     model = PPO.load(ckpt, device="cpu")
     pol = model.policy
     pol.optimizer = pol.optimizer_class(pol.parameters(), lr=model.lr_schedule(1.0), **pol.optimizer_kwargs)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=dest.parent, prefix=f".{dest.name}."))
-    os.chmod(tmp, 0o755)  # mkdtemp's 0700 would be the shipped directory's mode
-    try:
+    with atomic_dir(dest) as tmp:
         model.save(tmp / "model.zip")
         export_networks(model, tmp, cfg)
         for name in ("config.json", "curriculum.json", "train_log.jsonl"):
@@ -394,15 +390,6 @@ def ship_run(run: Path, dest: Path, episodes: int) -> dict:
             "total_timesteps": cfg.total_timesteps, "finished": model.num_timesteps >= cfg.total_timesteps,
             "curriculum_level": level, "train_segments_wall_s": _segments_wall(log),
             "checkpoint_mtime": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(ckpt.stat().st_mtime))})
-        old = dest.with_name(f".{dest.name}.old")
-        if dest.exists():
-            shutil.rmtree(old, ignore_errors=True)
-            os.replace(dest, old)
-        os.replace(tmp, dest)
-        shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return ref
 
 
