@@ -20,3 +20,4 @@ def test_rbcss_h4_pendulum_reaches_nine_tenths_of_the_expert():
     norm = normalise(stats.mean, ref["reference"]["mean"], ref["expert"]["mean"])
     # Measured: 0.97-0.99 at this budget (README); 0.9 leaves room for seed noise.
     assert norm >= 0.9, (stats.mean, norm)
+

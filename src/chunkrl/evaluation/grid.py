@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from chunkrl.errors import ChunkRLError
+from chunkrl.evaluation.stats import over_runs
 from chunkrl.nets import atomic_write_bytes, atomic_write_json
 
 if TYPE_CHECKING:
@@ -173,17 +174,13 @@ def write_grid_table(out: Path) -> tuple[Path, Path]:
         lines.append(f"| {r['task']} | {r['H']} | {r['seed']} | {r['executor']} | {rho} | "
                      f"{fmt(r.get('normalized_mean'))} +- {fmt(r.get('normalized_stderr'))} | "
                      f"{fmt(r['chunk_usage'], 2)} | {fmt(r['control_hz'], 2)} |")
-    groups: dict[tuple, list[dict]] = {}
-    for r in rows:
-        groups.setdefault((r["task"], r["H"], r["executor"], r["rho"]), []).append(r)
-    if any(len(g) > 1 for g in groups.values()):
+    groups = over_runs(rows, ("task", "H", "executor", "rho"))
+    if any(s["runs"] > 1 for *_, s in groups):
         lines += ["", "Over seeds (mean of the runs +- s.e. across runs):", "",
                   "| task | H | executor | rho | runs | normalised return | control Hz |", "|---|---|---|---|---|---|---|"]
-        for (task, H, ex, rho), g in groups.items():
-            v = np.array([r["normalized_mean"] for r in g if r.get("normalized_mean") is not None], float)
-            se = f"{v.std(ddof=1) / np.sqrt(len(v)):.3f}" if len(v) > 1 else "-"
-            lines.append(f"| {task} | {H} | {ex} | {'-' if rho is None else f'{rho:g}'} | {len(g)} | "
-                         f"{fmt(float(v.mean()) if len(v) else None)} +- {se} | "
+        for (task, H, ex, rho), g, s in groups:
+            lines.append(f"| {task} | {H} | {ex} | {'-' if rho is None else f'{rho:g}'} | {s['runs']} | "
+                         f"{fmt(s['mean'])} +- {fmt(s['seed_stderr'])} | "
                          f"{fmt(float(np.mean([r['control_hz'] for r in g])), 2)} |")
     md_path = Path(out) / "grid.md"
     atomic_write_bytes(md_path, ("\n".join(lines) + "\n").encode())

@@ -37,3 +37,19 @@ def normalise(value: float, ref_return: float, expert_return: float) -> float:
 def matches_expert(student: ReturnStats, expert: ReturnStats) -> bool:
     """Thesis §6.2 early stop: student mean >= expert mean with std err <= the expert's."""
     return bool(student.mean >= expert.mean and student.stderr <= expert.stderr)
+
+
+def over_runs(rows: list[dict], keys: tuple[str, ...], value: str = "normalized_mean") -> list[tuple[tuple, list[dict], dict]]:
+    """Group result rows by ``keys`` (first-seen order) and summarise ``value`` across each
+    group's runs: -> (key values, rows, {"runs", "mean", "seed_stderr"}). The standard error is
+    the spread between runs (seeds), not within one evaluation; None below two values.
+    Rows whose ``value`` is None still count as runs but not in the mean."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r[k] for k in keys), []).append(r)
+    out = []
+    for key, rs in groups.items():
+        v = np.array([r[value] for r in rs if r.get(value) is not None], float)
+        out.append((key, rs, {"runs": len(rs), "mean": float(v.mean()) if len(v) else None,
+                              "seed_stderr": float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else None}))
+    return out

@@ -128,18 +128,12 @@ def collect_rows(sweep: Path) -> list[dict]:
 def merge_seeds(rows: list[dict]) -> list[dict]:
     """One row per (H, learner) over its seeds: the mean of the runs' normalised returns and
     the standard error across runs (the spread between seeds, not within an evaluation)."""
-    import numpy as np
+    from chunkrl.evaluation.stats import over_runs
 
-    groups: dict[tuple, list[dict]] = {}
-    for r in rows:
-        groups.setdefault((r["H"], r["learner"]), []).append(r)
     merged = []
-    for (H, learner), rs in groups.items():
-        vals = np.array([r["normalized_mean"] for r in rs if r["normalized_mean"] is not None], float)
-        merged.append({"H": H, "learner": learner, "runs": len(rs),
-                       "normalized_mean": float(vals.mean()) if len(vals) else None,
-                       "seed_stderr": float(vals.std(ddof=1) / np.sqrt(len(vals))) if len(vals) > 1 else None,
-                       "matches_expert": sum(bool(r["matches_expert"]) for r in rs),
+    for (H, learner), rs, s in over_runs(rows, ("H", "learner")):
+        merged.append({"H": H, "learner": learner, "runs": s["runs"], "normalized_mean": s["mean"],
+                       "seed_stderr": s["seed_stderr"], "matches_expert": sum(bool(r["matches_expert"]) for r in rs),
                        "control_hz": rs[0]["control_hz"]})
     return merged
 
