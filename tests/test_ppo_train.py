@@ -301,6 +301,10 @@ def test_training_log_reads_as_one_history_and_plots(tmp_path):
     assert [r["timesteps"] for r in hist] == [100, 200, 300, 400] and hist[2]["ep_rew_mean"] == 6.0
     assert plot_training(run, tmp_path / "c.png").stat().st_size > 10_000
     assert curriculum_levels(hist) == [0, 1, 1, 1]  # the empty record marks a promotion
+    ev = lambda t, *levels: json.dumps({"timesteps": t, "evals": [{"level": lv, "mean": 3.0 + lv, "stderr": 0.5}
+                                                                  for lv in levels]})
+    (run / "eval_log.jsonl").write_text("\n".join([ev(200, 0, 5), ev(400, 1, 5)]) + "\n")
+    assert plot_training(run, tmp_path / "d.png").stat().st_size > 10_000  # with the progress evaluations
     assert main(["plot", "--training", str(tmp_path), "--out", str(tmp_path / "x.png")]) == 2  # not a run
 
 
@@ -338,3 +342,41 @@ def test_a_resumed_run_takes_changed_settings_from_its_config(tmp_path):
     assert json.loads((run / "config.json").read_text())["config"]["ent_coef"] == 0.01
     rows = [r for r in csv.DictReader(open(run / "sb3_log" / "segment-1" / "progress.csv")) if r.get("train/n_updates")]
     assert int(float(rows[0]["train/n_updates"])) == 2 * 5 + 1  # one early-stopped epoch after the resume, not 5
+
+
+def test_progress_evaluations_are_logged_on_schedule_and_switched_on_by_a_resume(tmp_path):
+    """eval_log.jsonl: deterministic episodes every progress_eval_every steps, the same numbers
+    as evaluating that policy's checkpoint afterwards (fixed seeds); a resume may switch it on."""
+    import json
+    import shutil
+    from dataclasses import replace
+
+    import numpy as np
+    from stable_baselines3 import PPO
+
+    from chunkrl.envs import make_env
+    from chunkrl.evaluation.evaluate import run_episodes
+    from chunkrl.experts.ppo import PROGRESS_EVAL_SEED, preset, train_expert
+    from chunkrl.runtime.executors import SingleStepExecutor
+
+    run = tmp_path / "run"
+    cfg = replace(preset("pendulum"), hidden=(16, 16), total_timesteps=2048, n_steps=256, eval_episodes=1,
+                  checkpoint_every=1024, progress_eval_episodes=2)
+    assert cfg.progress_eval_every == 0 and preset("humanoid").progress_eval_every == 2_000_000
+    train_expert(cfg, run, progress=False)
+    assert not (run / "eval_log.jsonl").exists()  # off by default
+    shutil.copy(run / "model.zip", tmp_path / "at2048.zip")
+    train_expert(cfg, run, resume=True, progress=False, total_timesteps=2048 + 4 * 1024, progress_eval_every=2048)
+    log = [json.loads(x) for x in (run / "eval_log.jsonl").read_text().splitlines()]
+    # 4 envs x 256 steps per roll-out: at the first roll-out's end (none logged yet), then every 2048 steps
+    assert [r["timesteps"] for r in log] == [3072, 5120]
+    e = log[0]["evals"][0]
+    assert e["level"] is None and e["episodes"] == 2 and "fall_rate" not in e
+    # the first evaluation ran before the resumed run's first update: the policy of the 2048 checkpoint
+    model = PPO.load(tmp_path / "at2048.zip", device="cpu")
+    again = run_episodes(make_env("pendulum"), SingleStepExecutor(lambda o: model.predict(o, deterministic=True)[0]),
+                         2, PROGRESS_EVAL_SEED).summary()
+    assert again["mean"] == e["mean"] and np.isfinite(e["mean"])
+    assert log[1]["evals"][0]["mean"] != e["mean"]  # a later policy
+    changed = json.loads((run / "config.json").read_text())["changed"]
+    assert changed[-1]["progress_eval_every"] == [0, 2048] and changed[-1]["from_timesteps"] == 2048

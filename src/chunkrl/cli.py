@@ -35,7 +35,7 @@ def cmd_train_expert(args) -> int:
     if args.normalize_reward:
         cfg = replace(cfg, normalize_reward=True)
     ref = train_expert(cfg, Path(args.out), resume=args.resume, progress=not args.no_progress,
-                       total_timesteps=args.timesteps)
+                       total_timesteps=args.timesteps, progress_eval_every=args.progress_eval_every)
     e = ref["expert"]
     print(f"expert {args.task}: mean {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "
           f"{e['episodes']} episodes; reference ({ref['reference_policy']}) {ref['reference']['mean']:.1f}; "
@@ -330,6 +330,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
     t.add_argument("--timesteps", type=_positive_int, help="total environment steps (default: the task preset)")
     t.add_argument("--seed", type=int, help="seed (default 0)")
+    t.add_argument("--progress-eval-every", type=int, metavar="STEPS",
+                   help="env steps between deterministic evaluations logged to eval_log.jsonl (0: none; "
+                        "default: the task preset, humanoid 2M); on --resume, recorded as a change")
     t.add_argument("--normalize-reward", action="store_true",
                    help="train on rewards scaled by the running return std (V_o is scaled back on load)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")

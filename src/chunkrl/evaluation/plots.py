@@ -259,7 +259,7 @@ def _sb3_progress(run: Path) -> list[dict]:
 
 def plot_training(run: Path, out: Path) -> Path:
     """A PPO expert run's learning curves from its logged files: training return and episode
-    length, curriculum level and stones per episode where logged, action std, KL and clip
+    length (and the progress evaluations of eval_log.jsonl, +- s.e.), curriculum level and stones per episode where logged, action std, KL and clip
     fraction; vertical lines where the run's config.json records a change."""
     import matplotlib
 
@@ -282,6 +282,18 @@ def plot_training(run: Path, out: Path) -> Path:
     ax = axes[0]
     ax.plot(steps, [r["ep_rew_mean"] for r in recs], lw=0.8, label="return")
     ax.set_ylabel("training return (mean of last 100)")
+    evals: dict = {}  # progress evaluations (eval_log.jsonl): deterministic, fixed seeds, per level
+    if (run / "eval_log.jsonl").is_file():
+        for line in (run / "eval_log.jsonl").read_text().splitlines():
+            rec = json.loads(line)
+            for e in rec["evals"]:
+                evals.setdefault(e["level"], []).append((rec["timesteps"] / 1e6, e["mean"], e["stderr"]))
+    for level, pts in sorted(evals.items(), key=lambda kv: -1 if kv[0] is None else kv[0]):
+        x, m, se = map(np.array, zip(*pts))
+        ax.errorbar(x, m, yerr=se, fmt="o", ms=3, lw=0.8, capsize=2,
+                    label="deterministic" + ("" if level is None else f", level {level}"))
+    if evals:
+        ax.legend(loc="upper left", fontsize=8)
     ax2 = ax.twinx()
     ax2.plot(steps, [r["ep_len_mean"] for r in recs], lw=0.6, color="tab:gray", label="episode length")
     ax2.set_ylabel("episode length", color="tab:gray")

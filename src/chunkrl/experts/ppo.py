@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from chunkrl.envs import make_env
+from chunkrl.envs.humanoid_stones.stones import MAX_LEVEL
 from chunkrl.errors import ChunkRLError
 from chunkrl.rundir import prepare_out, record_change, write_config
 
@@ -90,6 +91,12 @@ class PPOExpertConfig:
     """Environment steps between atomic checkpoints."""
     eval_episodes: int = 100
     """Episodes for the final expert and reference-policy evaluation (reference.json)."""
+    progress_eval_every: int = 0
+    """Environment steps between deterministic progress evaluations during training, appended
+    to ``eval_log.jsonl`` (0: none). The training return is of the noisy policy at the current
+    curriculum level; this is the deterministic policy on fixed seeds (paired over time), at
+    the current level and the hardest, the numbers an expert is judged by."""
+    progress_eval_episodes: int = 10
 
     def __post_init__(self):
         if self.actor not in ("mlp", "allsteps"):
@@ -98,6 +105,8 @@ class PPOExpertConfig:
             raise ValueError("bf16_trunks needs actor='allsteps'")
         if self.total_timesteps < 1 or self.n_envs < 1 or self.checkpoint_every < 1:
             raise ValueError("total_timesteps, n_envs and checkpoint_every must be >= 1")
+        if self.progress_eval_every < 0 or self.progress_eval_episodes < 1:
+            raise ValueError("progress_eval_every must be >= 0 and progress_eval_episodes >= 1")
         if not 0 < self.gamma <= 1:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
 
@@ -125,6 +134,7 @@ PRESETS: dict[str, PPOExpertConfig] = {
         lr_decay_per_update=0.99, lr_min=3e-5,
         adam_eps=1e-5, max_grad_norm=2.0, ent_coef=0.0, vf_coef=1.0,
         log_std_init=-1.5, curriculum=True, stall_steps=120, checkpoint_every=200_000, eval_episodes=20,
+        progress_eval_every=2_000_000,
         update_threads=2, bf16_trunks=True, fused_adam=True),
     "pointmass": PPOExpertConfig(
         task="pointmass", hidden=(256, 256, 256), total_timesteps=2_000_000, n_envs=8, n_steps=1024,
@@ -213,6 +223,38 @@ class ThreadChooser:
         return self.current
 
 
+PROGRESS_EVAL_SEED = 10_000  # `chunkrl evaluate`'s default: the same episodes (stone layouts) as its reports
+
+
+def progress_eval(model, cfg: PPOExpertConfig, level: int | None) -> dict:
+    """``cfg.progress_eval_episodes`` deterministic episodes of ``model``'s policy in float32
+    (the bf16 trunks are for training speed) at curriculum ``level`` (None: the task's env as is)."""
+    from chunkrl.evaluation.evaluate import run_episodes
+    from chunkrl.runtime.executors import SingleStepExecutor
+
+    env = make_env(cfg.task, **({} if level is None else {"curriculum_level": level}))
+    ext = model.policy.mlp_extractor
+    bf16 = bool(getattr(ext, "bf16", False))
+    if bf16:
+        ext.bf16 = False
+    t0 = time.perf_counter()
+    try:
+        act = SingleStepExecutor(lambda obs: model.predict(obs, deterministic=True)[0])
+        s = run_episodes(env, act, cfg.progress_eval_episodes, PROGRESS_EVAL_SEED).summary()
+    finally:
+        if bf16:
+            ext.bf16 = True
+        env.close()
+    keep = ("mean", "stderr", "std", "episodes", "mean_length", "terminations", "fall_rate", "mean_stones_reached",
+            "failures_by_step")
+    return {"level": level, **{k: s[k] for k in keep if k in s}, "seconds": time.perf_counter() - t0}
+
+
+def _last_logged_step(path: Path) -> int | None:
+    lines = path.read_text().splitlines() if path.is_file() else []
+    return json.loads(lines[-1])["timesteps"] if lines else None
+
+
 def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -259,12 +301,24 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
             rec["update_threads"] = self._threads.choose()
             rec["bf16_trunks"] = cfg.bf16_trunks
             self._t_update = now
-            torch.set_num_threads(rec["update_threads"])
             with open(out / "train_log.jsonl", "a") as f:
                 f.write(json.dumps(rec) + "\n")
             if self.num_timesteps - self._last_ckpt >= cfg.checkpoint_every:
                 _atomic_save(self.model, out / "model.zip")
                 self._last_ckpt = self.num_timesteps
+            if cfg.progress_eval_every:
+                last = _last_logged_step(out / "eval_log.jsonl")
+                if last is None or self.num_timesteps - last >= cfg.progress_eval_every:
+                    self._progress_eval(rec.get("curriculum_level"))
+                    self._t_update = time.perf_counter()  # the update's timing leaves the evaluation out
+            torch.set_num_threads(rec["update_threads"])
+
+        def _progress_eval(self, level: int | None) -> None:
+            torch.set_num_threads(1)
+            levels = [None] if level is None else sorted({level, MAX_LEVEL})
+            rec = {"timesteps": int(self.num_timesteps), "evals": [progress_eval(self.model, cfg, lv) for lv in levels]}
+            with open(out / "eval_log.jsonl", "a") as f:
+                f.write(json.dumps(rec) + "\n")
 
     return Checkpoint()
 
@@ -405,25 +459,26 @@ def _segments_wall(log: list[dict]) -> float:
 
 
 def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress: bool = True,
-                 total_timesteps: int | None = None) -> dict:
+                 total_timesteps: int | None = None, progress_eval_every: int | None = None) -> dict:
     """Train (or resume) a PPO expert into ``out``; returns the reference evaluation.
 
-    On resume the saved config wins, except ``total_timesteps`` when given (to extend a run).
+    On resume the saved config wins, except ``total_timesteps`` (to extend a run) and
+    ``progress_eval_every`` when given; a change is recorded in config.json.
     """
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import configure
 
     out = Path(out)
     resuming = prepare_out(out, resume)
-    budget_change = None
+    given = {k: v for k, v in (("total_timesteps", total_timesteps), ("progress_eval_every", progress_eval_every))
+             if v is not None}
+    changes = {}
     if resuming:
         cfg = read_run_config(out)
-        if total_timesteps is not None and total_timesteps != cfg.total_timesteps:
-            budget_change = {"total_timesteps": [cfg.total_timesteps, total_timesteps]}
-            cfg = replace(cfg, total_timesteps=total_timesteps)
+        changes = {k: [getattr(cfg, k), v] for k, v in given.items() if v != getattr(cfg, k)}
+        cfg = replace(cfg, **given)
     else:
-        if total_timesteps is not None:
-            cfg = replace(cfg, total_timesteps=total_timesteps)
+        cfg = replace(cfg, **given)
         write_config(out, cfg, kind="ppo-expert")
     level = 0
     if cfg.curriculum and (out / "curriculum.json").is_file():
@@ -476,8 +531,8 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
     # SB3's CSV writer truncates its file, so each (re)start logs to its own segment.
     segment = len(list((out / "sb3_log").glob("segment-*"))) if (out / "sb3_log").exists() else 0
     model.set_logger(configure(str(out / "sb3_log" / f"segment-{segment}"), ["csv"]))
-    if budget_change:  # recorded once the checkpoint says from which step
-        record_change(out, cfg, model.num_timesteps, **budget_change)
+    if changes:  # recorded once the checkpoint says from which step
+        record_change(out, cfg, model.num_timesteps, **changes)
     remaining = cfg.total_timesteps - model.num_timesteps
     t0 = time.time()
     if remaining > 0:
