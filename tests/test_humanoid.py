@@ -348,6 +348,13 @@ def test_stone_slots_recycle_exactly_like_one_body_per_stone():
     for i in range(k - stones.BEHIND, k - stones.BEHIND + stones.N_SLOTS):
         np.testing.assert_array_equal(slots.data.mocap_pos[t.stone_mocap[i % 8]], t.stone_pos[0, i])
         np.testing.assert_array_equal(slots.data.mocap_quat[t.stone_mocap[i % 8]], t.stone_quat[0, i])
+    # arrivals are counted per (yaw, pitch) cell for adaptive sampling (the flat start is not)
+    cells = t.cell[0]
+    assert cells[:stones.N_FLAT].tolist() == [-1] * stones.N_FLAT and t.cell_reached.sum() == k - stones.N_FLAT
+    assert np.array_equal(np.bincount(cells[stones.N_FLAT:k], minlength=121), t.cell_reached)
+    while not slots.step(np.zeros(21))[2]:  # no torques: a fall on the way to the target
+        pass
+    assert t.cell_failed.sum() == 1 and t.cell_failed[cells[k]] == 1
     # past the sequence's end a slot is parked far below, not left behind as a stale stone
     t.target[0] = stones.N_STONES - 2
     mocap, pos, _ = t.recycle(np.array([0]))
@@ -397,3 +404,17 @@ def test_failures_by_step_type_count_the_stone_each_episode_went_for():
             break
         assert "stone_dz" not in info
     assert term and info["stone_dz"] == [env.stone_tops[1, 2] - env.stone_tops[0, 2]]
+
+
+def test_layouts_from_a_cell_distribution_and_bad_distributions():
+    p = np.zeros((stones.GRID, stones.GRID))
+    p[2, 9] = 1.0  # yaw bin 2 (-12 deg), pitch bin 9 (+32 deg: up)
+    lay = stones.make_layout(1, np.random.default_rng(0), cell_probs=p)
+    assert np.all(lay.cell[stones.N_FLAT:] == 2 * stones.GRID + 9)
+    np.testing.assert_allclose(np.rad2deg(lay.yaw[stones.N_FLAT:]), -12.0)
+    dz = np.diff(lay.top[:, 2])[stones.N_FLAT - 1:]
+    assert np.all(dz > 0.65 * np.sin(np.deg2rad(32)) - 1e-9)  # every stone after the start steps up
+    assert np.abs(np.rad2deg(lay.tilt[stones.N_FLAT:])).max() <= 4.0 + 1e-9  # tilts still from level 1
+    for bad in (np.ones((3, 3)), -p, np.zeros_like(p), np.full_like(p, np.nan)):
+        with pytest.raises(ValueError):
+            stones.make_layout(1, np.random.default_rng(0), cell_probs=bad)

@@ -380,3 +380,42 @@ def test_progress_evaluations_are_logged_on_schedule_and_switched_on_by_a_resume
     assert log[1]["evals"][0]["mean"] != e["mean"]  # a later policy
     changed = json.loads((run / "config.json").read_text())["changed"]
     assert changed[-1]["progress_eval_every"] == [0, 2048] and changed[-1]["from_timesteps"] == 2048
+
+
+def test_adaptive_sampling_moves_the_stones_to_the_cells_the_policy_is_learning(tmp_path):
+    """The curriculum callback with adaptive_sampling: the env's arrival / fall counts per
+    (yaw, pitch) cell -> the sampler -> the cells new layouts are drawn from; resumable."""
+    from collections import deque
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    import numpy as np
+    import pytest
+
+    from chunkrl.envs.humanoid_stones.stones import GRID, N_FLAT
+    from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
+    from chunkrl.experts.ppo import _curriculum_callback, preset
+
+    with pytest.raises(ValueError):
+        replace(preset("pendulum"), adaptive_sampling=True)  # no curriculum to go with
+    cfg = replace(preset("humanoid"), adaptive_sampling=True)
+    venv = HumanoidStonesVecEnv(2, threads=1, curriculum_level=0)
+    venv.reset()
+    model = SimpleNamespace(ep_info_buffer=deque(maxlen=100), num_timesteps=0, get_env=lambda: venv, logger=None)
+    cb = _curriculum_callback(tmp_path, cfg)
+    cb.init_callback(model)
+    cb.on_training_start(locals(), globals())
+    assert np.allclose(venv.task.cell_probs, 1 / GRID ** 2)  # nothing seen yet: uniform over the full grid
+    easy, hard, mid = 5 * GRID + 5, 5 * GRID + 0, 5 * GRID + 8  # (yaw, pitch) bins; pitch bin 0 = -40 deg
+    venv.task.cell_reached[[easy, mid]] = [200, 85]
+    venv.task.cell_failed[[hard, mid]] = [200, 15]
+    cb.on_rollout_end()
+    p = venv.task.cell_probs.ravel()
+    assert p[mid] > p[easy] > p[hard]  # 0.85 success is where the samples go; 0.0 success almost never
+    assert p[mid] / p[easy] == pytest.approx(np.exp(10 * (abs(201 / 202 - 0.85) - abs(86 / 102 - 0.85))))
+    venv.reset()  # layouts from the new distribution: the cells' shares follow p
+    cells = venv.task.cell[:, N_FLAT:].ravel()
+    assert np.all(cells >= 0) and (cells == mid).mean() > 0.1  # p[mid] ~ 0.2 (uniform: 0.008)
+    saved = json.loads((tmp_path / "curriculum.json").read_text())["adaptive"]
+    cb2 = _curriculum_callback(tmp_path, cfg)  # a resumed run starts from the saved counts
+    assert np.array_equal(cb2.sampler.probs(), cb.sampler.probs()) and len(saved["reached"]) == GRID ** 2

@@ -35,7 +35,9 @@ def cmd_train_expert(args) -> int:
     if args.normalize_reward:
         cfg = replace(cfg, normalize_reward=True)
     ref = train_expert(cfg, Path(args.out), resume=args.resume, progress=not args.no_progress,
-                       total_timesteps=args.timesteps, progress_eval_every=args.progress_eval_every)
+                       total_timesteps=args.timesteps, progress_eval_every=args.progress_eval_every,
+                       progress_eval_levels=tuple(args.progress_eval_levels) if args.progress_eval_levels else None,
+                       adaptive_sampling=True if args.adaptive_sampling else None)
     e = ref["expert"]
     print(f"expert {args.task}: mean {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "
           f"{e['episodes']} episodes; reference ({ref['reference_policy']}) {ref['reference']['mean']:.1f}; "
@@ -333,6 +335,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--progress-eval-every", type=int, metavar="STEPS",
                    help="env steps between deterministic evaluations logged to eval_log.jsonl (0: none; "
                         "default: the task preset, humanoid 2M); on --resume, recorded as a change")
+    t.add_argument("--progress-eval-levels", type=int, nargs="+", metavar="L",
+                   help="humanoid: curriculum levels evaluated besides the current one and the hardest")
+    t.add_argument("--adaptive-sampling", action="store_true",
+                   help="humanoid: draw each stone's (yaw, pitch) cell where the policy succeeds ~85%% of the time "
+                        "(envs/humanoid_stones/curriculum.py); r and tilts from the curriculum level")
     t.add_argument("--normalize-reward", action="store_true",
                    help="train on rewards scaled by the running return std (V_o is scaled back on load)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -97,6 +97,14 @@ class PPOExpertConfig:
     curriculum level; this is the deterministic policy on fixed seeds (paired over time), at
     the current level and the hardest, the numbers an expert is judged by."""
     progress_eval_episodes: int = 10
+    progress_eval_levels: tuple[int, ...] = ()
+    """Curriculum levels evaluated besides the current one and the hardest."""
+    adaptive_sampling: bool = False
+    """Humanoid: each stone's (yaw, pitch) cell from the adaptive distribution over the full
+    grid (envs/humanoid_stones/curriculum.py), r and the tilts from the curriculum level."""
+    adaptive_target: float = 0.85
+    adaptive_sharpness: float = 10.0
+    adaptive_decay: float = 0.9
 
     def __post_init__(self):
         if self.actor not in ("mlp", "allsteps"):
@@ -107,6 +115,14 @@ class PPOExpertConfig:
             raise ValueError("total_timesteps, n_envs and checkpoint_every must be >= 1")
         if self.progress_eval_every < 0 or self.progress_eval_episodes < 1:
             raise ValueError("progress_eval_every must be >= 0 and progress_eval_episodes >= 1")
+        if self.adaptive_sampling and not self.curriculum:
+            raise ValueError("adaptive_sampling needs the humanoid's curriculum (curriculum=True)")
+        self.sampling_config()  # validates the adaptive settings
+
+    def sampling_config(self):
+        from chunkrl.envs.humanoid_stones.curriculum import AdaptiveSamplingConfig
+
+        return AdaptiveSamplingConfig(self.adaptive_target, self.adaptive_sharpness, self.adaptive_decay)
         if not 0 < self.gamma <= 1:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
 
@@ -315,7 +331,7 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
 
         def _progress_eval(self, level: int | None) -> None:
             torch.set_num_threads(1)
-            levels = [None] if level is None else sorted({level, MAX_LEVEL})
+            levels = [None] if level is None else sorted({level, MAX_LEVEL, *cfg.progress_eval_levels})
             rec = {"timesteps": int(self.num_timesteps), "evals": [progress_eval(self.model, cfg, lv) for lv in levels]}
             with open(out / "eval_log.jsonl", "a") as f:
                 f.write(json.dumps(rec) + "\n")
@@ -326,10 +342,23 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
 def _curriculum_callback(out: Path, cfg: PPOExpertConfig):
     from stable_baselines3.common.callbacks import BaseCallback
 
+    from chunkrl.envs.humanoid_stones.curriculum import AdaptiveSampler
     from chunkrl.nets import atomic_write_json
 
+    saved = json.loads((out / "curriculum.json").read_text()) if (out / "curriculum.json").is_file() else {}
+
     class Curriculum(BaseCallback):
-        """ALLSTEPS uniform curriculum: level c -> c+1 when the mean training return > threshold."""
+        """ALLSTEPS uniform curriculum: level c -> c+1 when the mean training return > threshold;
+        with ``adaptive_sampling``, the (yaw, pitch) cell distribution re-estimated every update."""
+
+        def __init__(self):
+            super().__init__()
+            self.sampler = AdaptiveSampler.from_state(cfg.sampling_config(), saved.get("adaptive")) \
+                if cfg.adaptive_sampling else None
+
+        def _on_training_start(self) -> None:
+            if self.sampler is not None:
+                self.training_env.set_attr("cell_probs", self.sampler.probs())
 
         def _on_step(self) -> bool:
             return True
@@ -343,8 +372,12 @@ def _curriculum_callback(out: Path, cfg: PPOExpertConfig):
                 level += 1
                 self.training_env.set_attr("curriculum_level", level)
                 self.model.ep_info_buffer.clear()  # judge the new level on its own episodes
-            atomic_write_json(out / "curriculum.json", {"level": level, "timesteps": int(self.num_timesteps),
-                                                        "mean_stones_reached": float(stones)})
+            state = {"level": level, "timesteps": int(self.num_timesteps), "mean_stones_reached": float(stones)}
+            if self.sampler is not None:
+                probs = self.sampler.update(*self.training_env.get_attr("cell_outcomes")[0])
+                self.training_env.set_attr("cell_probs", probs)
+                state["adaptive"] = self.sampler.state()
+            atomic_write_json(out / "curriculum.json", state)
 
     return Curriculum()
 
@@ -402,6 +435,8 @@ def read_run_config(run: Path) -> PPOExpertConfig:
         raise ChunkRLError(f"{run} is not a PPO expert run (config kind {meta.get('kind')!r})")
     saved = meta["config"]
     saved["hidden"] = tuple(saved["hidden"])
+    if "progress_eval_levels" in saved:
+        saved["progress_eval_levels"] = tuple(saved["progress_eval_levels"])
     return PPOExpertConfig(**saved)
 
 
@@ -458,20 +493,26 @@ def _segments_wall(log: list[dict]) -> float:
     return total + last
 
 
+RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_levels", "adaptive_sampling")
+"""Settings a resumed run may change (each change is recorded in its config.json)."""
+
+
 def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress: bool = True,
-                 total_timesteps: int | None = None, progress_eval_every: int | None = None) -> dict:
+                 total_timesteps: int | None = None, **overrides) -> dict:
     """Train (or resume) a PPO expert into ``out``; returns the reference evaluation.
 
-    On resume the saved config wins, except ``total_timesteps`` (to extend a run) and
-    ``progress_eval_every`` when given; a change is recorded in config.json.
+    On resume the saved config wins, except the ``RESUME_OVERRIDES`` given (``total_timesteps``
+    extends a run); a change is recorded in config.json.
     """
+    unknown = set(overrides) - set(RESUME_OVERRIDES)
+    if unknown:
+        raise TypeError(f"train_expert cannot override {sorted(unknown)}")
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import configure
 
     out = Path(out)
     resuming = prepare_out(out, resume)
-    given = {k: v for k, v in (("total_timesteps", total_timesteps), ("progress_eval_every", progress_eval_every))
-             if v is not None}
+    given = {k: v for k, v in {"total_timesteps": total_timesteps, **overrides}.items() if v is not None}
     changes = {}
     if resuming:
         cfg = read_run_config(out)

@@ -51,26 +51,50 @@ class StoneLayout:
     """(N, 2) x and y tilt (rad)."""
     yaw: np.ndarray
     """(N,) yaw of each stone (rad)."""
+    cell: np.ndarray | None = None
+    """(N,) yaw bin x GRID + pitch bin each stone was drawn from; -1 for the flat start."""
 
 
-def _grid(lo: float, hi: float, level: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Per entry, a value from the central 2*level+1 of GRID evenly spaced bins over [lo, hi]."""
+def _bins(level: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Per entry, a bin index from the central 2*level+1 of GRID evenly spaced bins."""
     c = GRID // 2
-    k = rng.integers(c - level, c + level + 1)
+    return rng.integers(c - level, c + level + 1)
+
+
+def _value(lo: float, hi: float, k: np.ndarray) -> np.ndarray:
     return lo + (hi - lo) * k / (GRID - 1)
 
 
-def make_layout(level: int, rng: np.random.Generator, n: int = N_STONES) -> StoneLayout:
-    """Draw a whole sequence at once (vectorised: a reset costs ~0.1 ms, not ~1.3 ms)."""
+def check_cell_probs(cell_probs) -> np.ndarray:
+    """A (GRID, GRID) sampling distribution over (yaw bin, pitch bin), normalised."""
+    p = np.asarray(cell_probs, np.float64)
+    if p.shape != (GRID, GRID) or not np.all(np.isfinite(p)) or np.any(p < 0) or p.sum() <= 0:
+        raise ValueError(f"cell_probs must be a ({GRID}, {GRID}) array of non-negative weights, not all zero")
+    return p / p.sum()
+
+
+def make_layout(level: int, rng: np.random.Generator, n: int = N_STONES, cell_probs=None) -> StoneLayout:
+    """Draw a whole sequence at once (vectorised: a reset costs ~0.1 ms, not ~1.3 ms).
+
+    ``cell_probs`` (adaptive sampling, curriculum.py): each stone after the flat start takes
+    its (yaw, pitch) cell from this (GRID, GRID) distribution over the full ranges instead of
+    the level's central bins; r and the tilts still come from ``level``. Without it the
+    random numbers drawn are the same as they always were (one seed, one layout).
+    """
     if not 0 <= level <= MAX_LEVEL:
         raise ValueError(f"curriculum level must be in 0..{MAX_LEVEL}, got {level}")
     idx = np.arange(1, n)
     lv = np.where(idx < N_FLAT, 0, level)  # the first stones are flat
-    p = np.deg2rad(_grid(*YAW_RANGE, lv, rng))
-    pitch = np.deg2rad(_grid(*PITCH_RANGE, lv, rng))
-    r = _grid(*R_RANGE, lv, rng)
-    tilt_x = np.deg2rad(_grid(*TILT_RANGE, lv, rng))
-    tilt_y = np.deg2rad(_grid(*TILT_RANGE, lv, rng))
+    k_yaw, k_pitch, k_r, k_tx, k_ty = (_bins(lv, rng) for _ in range(5))
+    if cell_probs is not None:
+        cells = rng.choice(GRID * GRID, size=n - 1, p=check_cell_probs(cell_probs).ravel())
+        k_yaw = np.where(idx < N_FLAT, k_yaw, cells // GRID)
+        k_pitch = np.where(idx < N_FLAT, k_pitch, cells % GRID)
+    p = np.deg2rad(_value(*YAW_RANGE, k_yaw))
+    pitch = np.deg2rad(_value(*PITCH_RANGE, k_pitch))
+    r = _value(*R_RANGE, k_r)
+    tilt_x = np.deg2rad(_value(*TILT_RANGE, k_tx))
+    tilt_y = np.deg2rad(_value(*TILT_RANGE, k_ty))
     t = np.pi / 2 - pitch
     side = np.where(idx % 2 == 1, -1.0, 1.0)  # alternating zig-zag, starting to the right
     direction = p + side * np.deg2rad(ZIGZAG)
@@ -82,7 +106,9 @@ def make_layout(level: int, rng: np.random.Generator, n: int = N_STONES) -> Ston
     tilt[1:] = np.stack([tilt_x, tilt_y], axis=1)
     yaw = np.zeros(n)
     yaw[1:] = p
-    return StoneLayout(top, tilt, yaw)
+    cell = np.full(n, -1)
+    cell[1:] = np.where(idx < N_FLAT, -1, k_yaw * GRID + k_pitch)
+    return StoneLayout(top, tilt, yaw, cell)
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -16,7 +16,7 @@ import numpy as np
 
 from chunkrl.envs.humanoid_stones.physics import (SENSOR_FEET_POS, SENSOR_ROOT_POS, SENSOR_ROOT_QUAT, BatchPhysics,
                                                   sensor_contacts)
-from chunkrl.envs.humanoid_stones.stones import BEHIND, N_STONES, PARKED, make_layout, stone_poses
+from chunkrl.envs.humanoid_stones.stones import BEHIND, GRID, N_STONES, PARKED, make_layout, stone_poses
 
 CONTROL_HZ = 60.0
 MAX_STEPS = 1000
@@ -95,6 +95,13 @@ class StonesTask:
         self.stone_mocap = np.array([m.body_mocapid[body(f"stone{j}")] for j in range(self.n_slots)])
         """(n_slots,) mocap index of each slot's body."""
         self.level = np.full(n, int(level))
+        self.cell_probs: np.ndarray | None = None
+        """Adaptive sampling (curriculum.py): the (yaw, pitch) cell distribution new layouts use."""
+        self.cell = np.full((n, N_STONES), -1)  # each stone's (yaw, pitch) cell; -1: the flat start
+        self.cell_reached = np.zeros(GRID * GRID, np.int64)
+        """Stones reached, per cell, since the task was made (all rows; read by the sampler)."""
+        self.cell_failed = np.zeros(GRID * GRID, np.int64)
+        """Episodes that fell (or stalled) on their way to a stone of the cell."""
         self.top = np.zeros((n, N_STONES, 3))
         self.tilt = np.zeros((n, N_STONES, 2))
         self.stone_yaw = np.zeros((n, N_STONES))
@@ -130,8 +137,8 @@ class StonesTask:
     # ---- reset ------------------------------------------------------------------------------------
     def reset_one(self, i: int, data: mujoco.MjData, rng: np.random.Generator) -> None:
         mujoco.mj_resetData(self.model, data)
-        layout = make_layout(int(self.level[i]), rng)
-        self.top[i], self.tilt[i], self.stone_yaw[i] = layout.top, layout.tilt, layout.yaw
+        layout = make_layout(int(self.level[i]), rng, cell_probs=self.cell_probs)
+        self.top[i], self.tilt[i], self.stone_yaw[i], self.cell[i] = layout.top, layout.tilt, layout.yaw, layout.cell
         self.stone_pos[i], self.stone_quat[i] = stone_poses(layout)
         # Slot j holds stone j: the window of target 1 (stones -1..n_slots-2, slot n_slots-1
         # taking stone n_slots-1 early, as the first arrival would).
@@ -221,12 +228,21 @@ class StonesTask:
         self.since_progress = np.where(reached, 0, self.since_progress + 1)
         if self.stall_steps is not None:
             fell = fell | (self.since_progress >= self.stall_steps)  # ends like a fall, no extra penalty
+        self._count_outcomes(reached, fell)
         truncated = ~fell & (self.steps >= MAX_STEPS)
         return reward, terms, fell, truncated
 
+    def _count_outcomes(self, reached: np.ndarray, fell: np.ndarray) -> None:
+        """Per (yaw, pitch) cell: arrivals, and episodes ended on the way (``reached`` is judged
+        on the target before this step's advance, ``fell`` on the one after)."""
+        c = self.cell[self._rows, self.target - reached]  # the stone just reached where reached
+        np.add.at(self.cell_reached, c[reached & (c >= 0)], 1)
+        c = self.cell[self._rows, self.target]
+        np.add.at(self.cell_failed, c[fell & (c >= 0)], 1)
+
     # ---- snapshot of one row -----------------------------------------------------------------
-    _FIELDS = ("level", "top", "tilt", "stone_yaw", "stone_pos", "stone_quat", "target", "contact_run", "bonus_paid",
-               "steps", "prev_dist", "since_progress")
+    _FIELDS = ("level", "top", "tilt", "stone_yaw", "stone_pos", "stone_quat", "cell", "target", "contact_run",
+               "bonus_paid", "steps", "prev_dist", "since_progress")
 
     def get_row(self, i: int) -> dict:
         return {k: np.copy(getattr(self, k)[i]) for k in self._FIELDS}

@@ -20,7 +20,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from chunkrl.envs.humanoid_stones.env import XML, HumanoidStonesEnv, load_model, step_outputs
 from chunkrl.envs.humanoid_stones.physics import BatchPhysics
-from chunkrl.envs.humanoid_stones.stones import N_SLOTS
+from chunkrl.envs.humanoid_stones.stones import N_SLOTS, check_cell_probs
 from chunkrl.envs.humanoid_stones.task import TERMS, StonesTask
 
 
@@ -88,12 +88,19 @@ class HumanoidStonesVecEnv(VecEnv):
     def get_attr(self, attr_name, indices=None):
         if attr_name == "curriculum_level":
             return [int(self.task.level[i]) for i in self._targets(indices)]
+        if attr_name == "cell_outcomes":  # shared by all envs: (stones reached, falls) per (yaw, pitch) cell
+            return [(self.task.cell_reached.copy(), self.task.cell_failed.copy()) for _ in self._targets(indices)]
         raise AttributeError(f"HumanoidStonesVecEnv has no per-env attribute {attr_name!r}")
 
     def set_attr(self, attr_name, value, indices=None):
-        if attr_name != "curriculum_level":
+        if attr_name == "curriculum_level":
+            self.task.level[self._targets(indices)] = int(value)
+        elif attr_name == "cell_probs":  # adaptive sampling (curriculum.py), for every env's next layouts
+            if indices is not None:
+                raise ValueError("cell_probs is shared by all envs of the batch")
+            self.task.cell_probs = None if value is None else check_cell_probs(value)
+        else:
             raise AttributeError(f"cannot set {attr_name!r} on HumanoidStonesVecEnv")
-        self.task.level[self._targets(indices)] = int(value)
 
     def env_method(self, method_name, *args, indices=None, **kwargs):
         raise AttributeError("HumanoidStonesVecEnv has no per-env methods")

@@ -1,0 +1,86 @@
+"""Adaptive stone sampling: train where the policy is about to succeed (allsteps.md, "Curricula").
+
+ALLSTEPS's second curriculum samples each new stone's grid cell with probability
+proportional to softmax(-10 |V - 0.85|), V the critic's value of the state with that cell as
+the stone after next, normalised by the largest |V| over the cells (its code: an 11 x 11
+yaw x pitch grid, re-estimated every PPO update from 5 stone arrivals of a separate
+evaluation env). Ours keeps the rule and the grid but scores a cell by what the training
+episodes did there instead of by the critic: s = the smoothed fraction of the attempts on
+its stones that were reached,
+
+    s_c = (R_c + 1) / (R_c + F_c + 2),   R, F <- decay x R, F + this update's arrivals, falls,
+
+and p_c = softmax(-sharpness |s_c - target|). Why not the critic: a counterfactual stone
+after next needs the root-frame observation rebuilt per cell for every probed state, and
+the critic's value of a 1000-step episode mostly counts tall bonuses, not this one step;
+arrival counts need nothing but the episodes already run (~1,000 stones per 40k-step
+update at 7 stones per episode, ~9 per cell). Unvisited cells score 0.5 and keep a small
+probability, so the frontier is explored. r and the tilts still come from the
+curriculum level (layouts: ``stones.make_layout(..., cell_probs=...)``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from chunkrl.envs.humanoid_stones.stones import GRID
+
+
+@dataclass(frozen=True)
+class AdaptiveSamplingConfig:
+    target: float = 0.85
+    """Success rate (per stone) to train at; ALLSTEPS's threshold on the normalised value."""
+    sharpness: float = 10.0
+    """The softmax's slope in |s - target| (ALLSTEPS: 10)."""
+    decay: float = 0.9
+    """Per PPO update: the weight the counts so far keep (memory ~10 updates)."""
+
+    def __post_init__(self):
+        if not 0.0 < self.target < 1.0 or self.sharpness <= 0.0 or not 0.0 <= self.decay < 1.0:
+            raise ValueError("adaptive sampling needs 0 < target < 1, sharpness > 0 and 0 <= decay < 1")
+
+
+@dataclass
+class AdaptiveSampler:
+    """Smoothed per-cell arrival and fall counts -> the (GRID, GRID) cell distribution."""
+
+    config: AdaptiveSamplingConfig = field(default_factory=AdaptiveSamplingConfig)
+    reached: np.ndarray = field(default_factory=lambda: np.zeros(GRID * GRID))
+    failed: np.ndarray = field(default_factory=lambda: np.zeros(GRID * GRID))
+    seen_reached: np.ndarray = field(default_factory=lambda: np.zeros(GRID * GRID))
+    """The env's cumulative counters at the last update (the env's counts never reset)."""
+    seen_failed: np.ndarray = field(default_factory=lambda: np.zeros(GRID * GRID))
+
+    def update(self, cell_reached: np.ndarray, cell_failed: np.ndarray) -> np.ndarray:
+        """Fold in the env's cumulative counters; -> the new (GRID, GRID) probabilities."""
+        cell_reached, cell_failed = np.asarray(cell_reached, float), np.asarray(cell_failed, float)
+        new_r, new_f = cell_reached - self.seen_reached, cell_failed - self.seen_failed
+        if np.any(new_r < 0) or np.any(new_f < 0):  # a new env (a resumed run): its counters start at 0
+            new_r, new_f = cell_reached, cell_failed
+        d = self.config.decay
+        self.reached, self.failed = d * self.reached + new_r, d * self.failed + new_f
+        self.seen_reached, self.seen_failed = cell_reached.copy(), cell_failed.copy()
+        return self.probs()
+
+    def success(self) -> np.ndarray:
+        """(GRID, GRID) smoothed success rate per (yaw bin, pitch bin)."""
+        return ((self.reached + 1.0) / (self.reached + self.failed + 2.0)).reshape(GRID, GRID)
+
+    def probs(self) -> np.ndarray:
+        logits = -self.config.sharpness * np.abs(self.success() - self.config.target)
+        w = np.exp(logits - logits.max())
+        return w / w.sum()
+
+    def state(self) -> dict:
+        return {"reached": self.reached.tolist(), "failed": self.failed.tolist()}
+
+    @classmethod
+    def from_state(cls, config: AdaptiveSamplingConfig, state: dict | None) -> "AdaptiveSampler":
+        s = cls(config)
+        if state:
+            s.reached, s.failed = np.asarray(state["reached"], float), np.asarray(state["failed"], float)
+            if s.reached.shape != (GRID * GRID,) or s.failed.shape != (GRID * GRID,):
+                raise ValueError("adaptive sampler state does not match the grid")
+        return s
