@@ -419,3 +419,7 @@ def test_adaptive_sampling_moves_the_stones_to_the_cells_the_policy_is_learning(
     saved = json.loads((tmp_path / "curriculum.json").read_text())["adaptive"]
     cb2 = _curriculum_callback(tmp_path, cfg)  # a resumed run starts from the saved counts
     assert np.array_equal(cb2.sampler.probs(), cb.sampler.probs()) and len(saved["reached"]) == GRID ** 2
+    from chunkrl.evaluation.plots import plot_stone_cells
+    from chunkrl.rundir import write_config
+    write_config(tmp_path, cfg, kind="ppo-expert")
+    assert plot_stone_cells(tmp_path, tmp_path / "cells.png").stat().st_size > 10_000

@@ -169,12 +169,15 @@ def cmd_grid(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from chunkrl.evaluation.plots import plot_rate_tradeoff, plot_sweep, plot_training
+    from chunkrl.evaluation.plots import plot_rate_tradeoff, plot_stone_cells, plot_sweep, plot_training
 
     if args.training:
         if args.out is None:
             raise ChunkRLError("--training needs --out FILE.png")
         print(plot_training(Path(args.training), Path(args.out)))
+        cells = plot_stone_cells(Path(args.training), Path(args.out).with_name(Path(args.out).stem + "-cells.png"))
+        if cells is not None:
+            print(cells)
         return 0
     if args.tradeoff:
         if args.out is None:

@@ -325,3 +325,34 @@ def plot_training(run: Path, out: Path) -> Path:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     return _save(fig, out)
+
+
+def plot_stone_cells(run: Path, out: Path) -> Path | None:
+    """Adaptive stone sampling's state (curriculum.json "adaptive"): the smoothed success rate
+    per (yaw, pitch) cell and the sampling probabilities drawn from it. None without it."""
+    from chunkrl.envs.humanoid_stones.curriculum import AdaptiveSampler
+    from chunkrl.envs.humanoid_stones.stones import PITCH_RANGE, YAW_RANGE
+    from chunkrl.experts.ppo import read_run_config
+
+    path = Path(run) / "curriculum.json"
+    state = json.loads(path.read_text()).get("adaptive") if path.is_file() else None
+    if not state:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sampler = AdaptiveSampler.from_state(read_run_config(run).sampling_config(), state)
+    attempts = (sampler.reached + sampler.failed).reshape(sampler.success().shape)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    ext = [*PITCH_RANGE, *YAW_RANGE]
+    for ax, grid, title in ((axes[0], sampler.success(), "smoothed success per stone"),
+                            (axes[1], sampler.probs(), "sampling probability")):
+        im = ax.imshow(grid, origin="lower", extent=ext, aspect="auto", cmap="viridis")
+        fig.colorbar(im, ax=ax)
+        ax.set_xlabel("pitch (deg; > 0: up)")
+        ax.set_ylabel("yaw (deg)")
+        ax.set_title(title, fontsize=10)
+    axes[0].set_title(f"smoothed success per stone ({attempts.sum():,.0f} decayed attempts)", fontsize=10)
+    return _save(fig, Path(out))
