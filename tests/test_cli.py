@@ -200,3 +200,13 @@ def test_evaluate_humanoid_at_a_curriculum_level(tmp_path, capsys):
     assert main(args + ["--level", "6", "--out", str(tmp_path / "bad")]) == 2
     assert main(["evaluate", "--task", "pendulum", "--level", "1", "--episodes", "1", "--out", str(tmp_path / "p")]) == 2
     assert "curriculum level" in capsys.readouterr().err
+
+
+def test_train_expert_rejects_bad_settings_in_one_line_before_making_a_run(tmp_path, capsys):
+    from chunkrl.cli import main
+
+    assert main(["train-expert", "--task", "pendulum", "--out", str(tmp_path / "r"), "--adaptive-sampling"]) == 2
+    assert main(["train-expert", "--task", "pendulum", "--out", str(tmp_path / "r"), "--progress-eval-every", "-1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(line.startswith("chunkrl: error:") for line in err)
+    assert not (tmp_path / "r").exists()

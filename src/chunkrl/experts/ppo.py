@@ -511,15 +511,24 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
     from stable_baselines3.common.logger import configure
 
     out = Path(out)
-    resuming = prepare_out(out, resume)
     given = {k: v for k, v in {"total_timesteps": total_timesteps, **overrides}.items() if v is not None}
+
+    def with_given(c: PPOExpertConfig) -> PPOExpertConfig:
+        try:
+            return replace(c, **given)
+        except ValueError as exc:  # a bad setting: one line, and nothing written
+            raise ChunkRLError(str(exc)) from None
+
+    if not (resume and out.exists()):
+        with_given(cfg)  # checked before a new run directory is made
+    resuming = prepare_out(out, resume)
     changes = {}
     if resuming:
-        cfg = read_run_config(out)
-        changes = {k: [getattr(cfg, k), v] for k, v in given.items() if v != getattr(cfg, k)}
-        cfg = replace(cfg, **given)
+        old = read_run_config(out)
+        cfg = with_given(old)
+        changes = {k: [getattr(old, k), v] for k, v in given.items() if v != getattr(old, k)}
     else:
-        cfg = replace(cfg, **given)
+        cfg = with_given(cfg)
         write_config(out, cfg, kind="ppo-expert")
     level = 0
     if cfg.curriculum and (out / "curriculum.json").is_file():
