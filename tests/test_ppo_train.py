@@ -398,6 +398,9 @@ def test_adaptive_sampling_moves_the_stones_to_the_cells_the_policy_is_learning(
 
     with pytest.raises(ValueError):
         replace(preset("pendulum"), adaptive_sampling=True)  # no curriculum to go with
+    for bad in (dict(gamma=0.0), dict(adaptive_target=1.0), dict(progress_eval_episodes=0)):
+        with pytest.raises(ValueError):
+            replace(preset("humanoid"), **bad)
     cfg = replace(preset("humanoid"), adaptive_sampling=True)
     venv = HumanoidStonesVecEnv(2, threads=1, curriculum_level=0)
     venv.reset()

@@ -347,12 +347,11 @@ def plot_stone_cells(run: Path, out: Path) -> Path | None:
     attempts = (sampler.reached + sampler.failed).reshape(sampler.success().shape)
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     ext = [*PITCH_RANGE, *YAW_RANGE]
-    for ax, grid, title in ((axes[0], sampler.success(), "smoothed success per stone"),
+    for ax, grid, title in ((axes[0], sampler.success(), f"smoothed success per stone ({attempts.sum():,.0f} decayed attempts)"),
                             (axes[1], sampler.probs(), "sampling probability")):
         im = ax.imshow(grid, origin="lower", extent=ext, aspect="auto", cmap="viridis")
         fig.colorbar(im, ax=ax)
         ax.set_xlabel("pitch (deg; > 0: up)")
         ax.set_ylabel("yaw (deg)")
         ax.set_title(title, fontsize=10)
-    axes[0].set_title(f"smoothed success per stone ({attempts.sum():,.0f} decayed attempts)", fontsize=10)
     return _save(fig, Path(out))

@@ -117,14 +117,14 @@ class PPOExpertConfig:
             raise ValueError("progress_eval_every must be >= 0 and progress_eval_episodes >= 1")
         if self.adaptive_sampling and not self.curriculum:
             raise ValueError("adaptive_sampling needs the humanoid's curriculum (curriculum=True)")
+        if not 0 < self.gamma <= 1:
+            raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
         self.sampling_config()  # validates the adaptive settings
 
     def sampling_config(self):
         from chunkrl.envs.humanoid_stones.curriculum import AdaptiveSamplingConfig
 
         return AdaptiveSamplingConfig(self.adaptive_target, self.adaptive_sharpness, self.adaptive_decay)
-        if not 0 < self.gamma <= 1:
-            raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
 
 
 # Pendulum: rl-zoo3's tuned PPO settings (gamma 0.9, gSDE), thesis network 128-128-64 ReLU.
@@ -267,6 +267,7 @@ def progress_eval(model, cfg: PPOExpertConfig, level: int | None) -> dict:
 
 
 def _last_logged_step(path: Path) -> int | None:
+    """The step of a JSONL log's last record (None: no log yet)."""
     lines = path.read_text().splitlines() if path.is_file() else []
     return json.loads(lines[-1])["timesteps"] if lines else None
 
@@ -283,9 +284,11 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
             self._t_rollout = self._t_update = None
             self._update_s = None
             self._threads = ThreadChooser(cfg.update_threads)
+            self._last_eval: int | None = None
 
         def _on_training_start(self):
             self._last_ckpt = self.num_timesteps
+            self._last_eval = _last_logged_step(out / "eval_log.jsonl")  # a resumed run goes on from its log
 
         def _on_rollout_start(self) -> None:
             now = time.perf_counter()
@@ -322,11 +325,10 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
             if self.num_timesteps - self._last_ckpt >= cfg.checkpoint_every:
                 _atomic_save(self.model, out / "model.zip")
                 self._last_ckpt = self.num_timesteps
-            if cfg.progress_eval_every:
-                last = _last_logged_step(out / "eval_log.jsonl")
-                if last is None or self.num_timesteps - last >= cfg.progress_eval_every:
-                    self._progress_eval(rec.get("curriculum_level"))
-                    self._t_update = time.perf_counter()  # the update's timing leaves the evaluation out
+            if cfg.progress_eval_every and (self._last_eval is None
+                                            or self.num_timesteps - self._last_eval >= cfg.progress_eval_every):
+                self._progress_eval(rec.get("curriculum_level"))
+                self._t_update = time.perf_counter()  # the update's timing leaves the evaluation out
             torch.set_num_threads(rec["update_threads"])
 
         def _progress_eval(self, level: int | None) -> None:
@@ -335,6 +337,7 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
             rec = {"timesteps": int(self.num_timesteps), "evals": [progress_eval(self.model, cfg, lv) for lv in levels]}
             with open(out / "eval_log.jsonl", "a") as f:
                 f.write(json.dumps(rec) + "\n")
+            self._last_eval = rec["timesteps"]
 
     return Checkpoint()
 
@@ -433,10 +436,8 @@ def read_run_config(run: Path) -> PPOExpertConfig:
     meta = json.loads((Path(run) / "config.json").read_text())
     if meta.get("kind") != "ppo-expert":
         raise ChunkRLError(f"{run} is not a PPO expert run (config kind {meta.get('kind')!r})")
-    saved = meta["config"]
-    saved["hidden"] = tuple(saved["hidden"])
-    if "progress_eval_levels" in saved:
-        saved["progress_eval_levels"] = tuple(saved["progress_eval_levels"])
+    # JSON has no tuples: the config's sequence fields (hidden, progress_eval_levels) come back as lists
+    saved = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["config"].items()}
     return PPOExpertConfig(**saved)
 
 
@@ -519,8 +520,7 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
         except ValueError as exc:  # a bad setting: one line, and nothing written
             raise ChunkRLError(str(exc)) from None
 
-    if not (resume and out.exists()):
-        with_given(cfg)  # checked before a new run directory is made
+    cfg = with_given(cfg)  # checked before a run directory is made
     resuming = prepare_out(out, resume)
     changes = {}
     if resuming:
@@ -528,7 +528,6 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
         cfg = with_given(old)
         changes = {k: [getattr(old, k), v] for k, v in given.items() if v != getattr(old, k)}
     else:
-        cfg = with_given(cfg)
         write_config(out, cfg, kind="ppo-expert")
     level = 0
     if cfg.curriculum and (out / "curriculum.json").is_file():

@@ -143,8 +143,9 @@ class StonesTask:
         # Slot j holds stone j: the window of target 1 (stones -1..n_slots-2, slot n_slots-1
         # taking stone n_slots-1 early, as the first arrival would).
         k = np.arange(self.n_slots)
-        data.mocap_pos[self.stone_mocap] = np.where((k < N_STONES)[:, None], self.stone_pos[i, np.minimum(k, N_STONES - 1)], PARKED)
-        data.mocap_quat[self.stone_mocap] = self.stone_quat[i, np.minimum(k, N_STONES - 1)]
+        j = np.minimum(k, N_STONES - 1)
+        data.mocap_pos[self.stone_mocap] = np.where((k < N_STONES)[:, None], self.stone_pos[i, j], PARKED)
+        data.mocap_quat[self.stone_mocap] = self.stone_quat[i, j]
         q = data.qpos[self.qadr] + rng.uniform(-INIT_QPOS_NOISE, INIT_QPOS_NOISE, len(self.qadr))
         data.qpos[self.qadr] = np.clip(q, self.lo, self.hi)
         data.qvel[:] = rng.uniform(-INIT_QVEL_NOISE, INIT_QVEL_NOISE, self.model.nv)

@@ -89,7 +89,8 @@ class HumanoidStonesVecEnv(VecEnv):
         if attr_name == "curriculum_level":
             return [int(self.task.level[i]) for i in self._targets(indices)]
         if attr_name == "cell_outcomes":  # shared by all envs: (stones reached, falls) per (yaw, pitch) cell
-            return [(self.task.cell_reached.copy(), self.task.cell_failed.copy()) for _ in self._targets(indices)]
+            shared = (self.task.cell_reached.copy(), self.task.cell_failed.copy())
+            return [shared] * len(self._targets(indices))
         raise AttributeError(f"HumanoidStonesVecEnv has no per-env attribute {attr_name!r}")
 
     def set_attr(self, attr_name, value, indices=None):
