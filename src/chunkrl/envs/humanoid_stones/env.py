@@ -38,28 +38,29 @@ __all__ = ["XML", "SUBSTEPS", "HumanoidStonesEnv", "load_model", "step_outputs"]
 
 
 def step_outputs(task: StonesTask, physics: BatchPhysics, actions: np.ndarray, data: mujoco.MjData | None = None):
-    """Shared by the single and the batched env: read physics, reward, observe, flag non-finite,
-    and move the stone slots of the rows whose target advanced (``data``: the single env's MjData)."""
+    """Shared by the single and the batched env: reward, observe, flag non-finite, and move the
+    stone slots of the rows whose target advanced (``data``: the single env's MjData).
+
+    -> obs (N, OBS_DIM) float32, reward (N,), terms (N, len(TERMS)), fell, truncated, finite (N,) bool."""
     # MuJoCo resets a diverging simulation by itself (warning BADQACC) and carries on from
     # qpos0, so a NaN check alone misses it: ``physics.complete`` (the clock advanced by all
     # substeps) catches it.
-    with np.errstate(invalid="ignore", over="ignore"):
-        ph = task.read(physics)
-        finite = physics.complete & np.isfinite(ph.qpos).all(axis=1) & np.isfinite(ph.qvel).all(axis=1)
-        target = task.target.copy()
-        reward, terms, fell, truncated = task.reward(ph, actions)
-        obs = task.observe(ph)
+    state = physics.state
+    finite = physics.complete & np.isfinite(state).all(axis=1)
+    target = task.target.copy()
+    reward, terms, fell, truncated = task.reward(physics, actions)
+    obs = task.observe(physics)
     advanced = np.flatnonzero(task.target != target)
     if advanced.size:
         physics.set_mocap(advanced, *task.recycle(advanced), data=data)
     if not finite.all():  # a non-finite state ends the episode (allsteps.md)
         bad = ~finite
         obs[bad] = 0.0
-        for k in TERMS:
-            terms[k] = np.where(bad, FALL_PENALTY if k == "tall" else 0.0, terms[k])
-        reward = sum(terms[k] for k in TERMS)
+        terms[bad] = 0.0
+        terms[bad, TERMS.index("tall")] = FALL_PENALTY
+        reward = np.where(bad, FALL_PENALTY, reward)
         fell, truncated = fell | bad, truncated & finite
-    return obs, reward, terms, fell, truncated, finite, ph
+    return obs, reward, terms, fell, truncated, finite
 
 
 class HumanoidStonesEnv(gym.Env):
@@ -120,7 +121,7 @@ class HumanoidStonesEnv(gym.Env):
             self.curriculum_level = int(options["curriculum_level"])
         self.task.reset_one(0, self.data, self.np_random)
         self.physics.load(0, self.data)
-        obs = self.task.observe(self.task.read(self.physics))[0]
+        obs = self.task.observe(self.physics)[0]
         return obs, {"curriculum_level": self.curriculum_level}
 
     def step(self, action):
@@ -130,8 +131,8 @@ class HumanoidStonesEnv(gym.Env):
         self.physics.load(0, self.data, warmstart=False)  # picks up edits of self.data since the last step
         self.physics.step(a[None], data=self.data)
         self.task.steps[0] += 1
-        obs, reward, terms, fell, truncated, finite, _ = step_outputs(self.task, self.physics, a[None], self.data)
-        info = {"reward_terms": {k: float(terms[k][0]) for k in TERMS}, "stones_reached": self.target - 1,
+        obs, reward, terms, fell, truncated, finite = step_outputs(self.task, self.physics, a[None], self.data)
+        info = {"reward_terms": dict(zip(TERMS, terms[0].tolist())), "stones_reached": self.target - 1,
                 "fell": bool(fell[0]), "curriculum_level": self.curriculum_level}
         if not finite[0]:
             info["nonfinite"] = True

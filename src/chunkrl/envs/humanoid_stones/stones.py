@@ -25,7 +25,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
+from numba import njit
 
 N_STONES = 40  # stones per episode (ALLSTEPS recycles 32; 1000 steps reach ~25)
 STONE_HALF = np.array([0.25, 0.375, 0.125])  # half sizes: 0.5 x 0.75 top, 0.25 thick
@@ -61,10 +64,6 @@ def _bins(level: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return rng.integers(c - level, c + level + 1)
 
 
-def _value(lo: float, hi: float, k: np.ndarray) -> np.ndarray:
-    return lo + (hi - lo) * k / (GRID - 1)
-
-
 def check_cell_probs(cell_probs) -> np.ndarray:
     """A (GRID, GRID) sampling distribution over (yaw bin, pitch bin), normalised."""
     p = np.asarray(cell_probs, np.float64)
@@ -74,7 +73,7 @@ def check_cell_probs(cell_probs) -> np.ndarray:
 
 
 def make_layout(level: int, rng: np.random.Generator, n: int = N_STONES, cell_probs=None) -> StoneLayout:
-    """Draw a whole sequence at once (vectorised: a reset costs ~0.1 ms, not ~1.3 ms).
+    """Draw a whole sequence at once (the random draws vectorised, the arithmetic compiled).
 
     ``cell_probs`` (adaptive sampling, curriculum.py): each stone after the flat start takes
     its (yaw, pitch) cell from this (GRID, GRID) distribution over the full ranges instead of
@@ -90,48 +89,68 @@ def make_layout(level: int, rng: np.random.Generator, n: int = N_STONES, cell_pr
         cells = rng.choice(GRID * GRID, size=n - 1, p=check_cell_probs(cell_probs).ravel())
         k_yaw = np.where(idx < N_FLAT, k_yaw, cells // GRID)
         k_pitch = np.where(idx < N_FLAT, k_pitch, cells % GRID)
-    p = np.deg2rad(_value(*YAW_RANGE, k_yaw))
-    pitch = np.deg2rad(_value(*PITCH_RANGE, k_pitch))
-    r = _value(*R_RANGE, k_r)
-    tilt_x = np.deg2rad(_value(*TILT_RANGE, k_tx))
-    tilt_y = np.deg2rad(_value(*TILT_RANGE, k_ty))
-    t = np.pi / 2 - pitch
-    side = np.where(idx % 2 == 1, -1.0, 1.0)  # alternating zig-zag, starting to the right
-    direction = p + side * np.deg2rad(ZIGZAG)
-    step = r[:, None] * np.stack([np.sin(t) * np.cos(direction), np.sin(t) * np.sin(direction), np.cos(t)], axis=1)
-    step[:, 0] = np.clip(step[:, 0], *FORWARD_CLAMP)
-    top = np.zeros((n, 3))
-    top[1:] = np.cumsum(step, axis=0)
-    tilt = np.zeros((n, 2))
-    tilt[1:] = np.stack([tilt_x, tilt_y], axis=1)
-    yaw = np.zeros(n)
-    yaw[1:] = p
+    top, tilt, yaw = _sequence(k_yaw, k_pitch, k_r, k_tx, k_ty)
     cell = np.full(n, -1)
     cell[1:] = np.where(idx < N_FLAT, -1, k_yaw * GRID + k_pitch)
     return StoneLayout(top, tilt, yaw, cell)
 
 
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
-    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
-    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=-1)
+# The arithmetic of a layout and of its boxes' poses, compiled (numba): as numpy code on
+# arrays of 40 it was ~0.2 ms per reset, ~1/3 of a ms per batched-env step with 100 envs
+# (benchmarks/humanoid_vec_env.py). The random draws stay in make_layout.
+
+@njit(cache=True)
+def _grid_value(lo, hi, k):
+    return lo + (hi - lo) * k / (GRID - 1)
 
 
-def _axis_quat(axis: int, angle: np.ndarray) -> np.ndarray:
-    q = np.zeros(np.shape(angle) + (4,))
-    q[..., 0] = np.cos(angle / 2)
-    q[..., 1 + axis] = np.sin(angle / 2)
-    return q
+@njit(cache=True)
+def _sequence(k_yaw, k_pitch, k_r, k_tx, k_ty):
+    """Stone tops (N, 3), tilts (N, 2), yaws (N,) from the bins of stones 1..N-1 (stone 0 at the origin)."""
+    n = len(k_yaw) + 1
+    top, tilt, yaw = np.zeros((n, 3)), np.zeros((n, 2)), np.zeros(n)
+    for j in range(n - 1):
+        p = math.radians(_grid_value(YAW_RANGE[0], YAW_RANGE[1], k_yaw[j]))
+        t = math.pi / 2 - math.radians(_grid_value(PITCH_RANGE[0], PITCH_RANGE[1], k_pitch[j]))
+        r = _grid_value(R_RANGE[0], R_RANGE[1], k_r[j])
+        side = -1.0 if (j + 1) % 2 == 1 else 1.0  # alternating zig-zag, starting to the right
+        direction = p + side * math.radians(ZIGZAG)
+        forward = min(max(r * (math.sin(t) * math.cos(direction)), FORWARD_CLAMP[0]), FORWARD_CLAMP[1])
+        top[j + 1, 0] = top[j, 0] + forward
+        top[j + 1, 1] = top[j, 1] + r * (math.sin(t) * math.sin(direction))
+        top[j + 1, 2] = top[j, 2] + r * math.cos(t)
+        tilt[j + 1, 0] = math.radians(_grid_value(TILT_RANGE[0], TILT_RANGE[1], k_tx[j]))
+        tilt[j + 1, 1] = math.radians(_grid_value(TILT_RANGE[0], TILT_RANGE[1], k_ty[j]))
+        yaw[j + 1] = p
+    return top, tilt, yaw
+
+
+@njit(cache=True)
+def _poses(top, tilt, yaw):
+    n = len(yaw)
+    pos, quat = np.empty((n, 3)), np.empty((n, 4))
+    for i in range(n):
+        # yaw about z, then the y tilt, then the x tilt: q = q_z q_y q_x
+        cz, sz = math.cos(yaw[i] / 2), math.sin(yaw[i] / 2)
+        cy, sy = math.cos(tilt[i, 1] / 2), math.sin(tilt[i, 1] / 2)
+        cx, sx = math.cos(tilt[i, 0] / 2), math.sin(tilt[i, 0] / 2)
+        w1, x1, y1, z1 = cz * cy, -sz * sy, cz * sy, sz * cy  # q_z q_y
+        w = w1 * cx - x1 * sx
+        x = w1 * sx + x1 * cx
+        y = y1 * cx + z1 * sx
+        z = z1 * cx - y1 * sx
+        quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3] = w, x, y, z
+        # the box centre lies half a thickness below the top along the stone's normal R e_z
+        pos[i, 0] = top[i, 0] - STONE_HALF[2] * (2 * (x * z + w * y))
+        pos[i, 1] = top[i, 1] - STONE_HALF[2] * (2 * (y * z - w * x))
+        pos[i, 2] = top[i, 2] - STONE_HALF[2] * (1 - 2 * (x * x + y * y))
+    return pos, quat
 
 
 def stone_poses(layout: StoneLayout) -> tuple[np.ndarray, np.ndarray]:
     """Box centres (N, 3) and quaternions (N, 4) (w, x, y, z): yaw, then y tilt, then x tilt."""
-    quat = _quat_mul(_quat_mul(_axis_quat(2, layout.yaw), _axis_quat(1, layout.tilt[:, 1])),
-                     _axis_quat(0, layout.tilt[:, 0]))
-    w, x, y, z = quat.T
-    normal = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)  # R e_z
-    return layout.top - STONE_HALF[2] * normal, quat
+    return _poses(np.ascontiguousarray(layout.top, np.float64), np.ascontiguousarray(layout.tilt, np.float64),
+                  np.ascontiguousarray(layout.yaw, np.float64))
 
 
 def stone_pose(top: np.ndarray, tilt: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:

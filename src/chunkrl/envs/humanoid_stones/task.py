@@ -2,17 +2,21 @@
 
 One implementation serves the single env (N = 1) and the batched vector env (N envs),
 so both compute exactly the same numbers. Per step it takes the state and sensor arrays
-of :class:`~chunkrl.envs.humanoid_stones.physics.BatchPhysics` (:class:`Physics`) and
-does all the maths as array operations: the per-env Python version spent ~0.3 ms per
-control step outside MuJoCo, against ~0.06 ms of physics (profiled, 16 envs, random actions).
+of :class:`~chunkrl.envs.humanoid_stones.physics.BatchPhysics` and does the observation
+and reward maths in two compiled loops over the rows (numba; ``_observe``, ``_reward``):
+the per-env Python version spent ~0.3 ms per control step outside MuJoCo, against ~0.06 ms
+of physics (profiled, 16 envs); numpy array code over all rows, ~0.6 ms per 100-env step.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import mujoco
 import numpy as np
+from numba import njit
 
 from chunkrl.envs.humanoid_stones.physics import (SENSOR_FEET_POS, SENSOR_ROOT_POS, SENSOR_ROOT_QUAT, BatchPhysics,
                                                   sensor_contacts)
@@ -40,10 +44,143 @@ INIT_QPOS_NOISE, INIT_QVEL_NOISE = 0.05, 0.1
 TERMS = ("progress", "energy", "step_bonus", "target_bonus", "speed", "tall", "posture", "joints")
 
 
+# ---- the per-step maths, compiled ---------------------------------------------------------------
+# One loop over the rows instead of ~400 numpy calls per control step: as numpy array code
+# (sessions 3-6) the task took ~0.6 ms of Python per 100-env step, the batched env's largest
+# cost after the physics (benchmarks/humanoid_vec_env.py). Inputs are BatchPhysics's arrays:
+# ``state`` rows (time, qpos, qvel: qpos[j] = state[1 + j], qvel[j] = state[qv0 + j]) and
+# ``sensordata`` rows (physics.SENSOR_*: root xpos 0:3, feet xpos 3:9, root xquat 9:13, then the
+# foot-major (foot, slot) contact counts from ``c0``).
+
+@njit(cache=True)
+def _row_pose(sens, i, c0, n_slots, target):
+    """Root roll, pitch, yaw; height above the lowest foot; (right, left) foot on any stone; a
+    foot on the target stone's slot."""
+    w, x, y, z = sens[i, 9], sens[i, 10], sens[i, 11], sens[i, 12]
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(min(max(2 * (w * y - z * x), -1.0), 1.0))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    height = sens[i, 2] - min(sens[i, 5], sens[i, 8])
+    touch_r = touch_l = False
+    for k in range(n_slots):
+        touch_r |= sens[i, c0 + k] > 0
+        touch_l |= sens[i, c0 + n_slots + k] > 0
+    slot = target % n_slots
+    touch_target = sens[i, c0 + slot] > 0 or sens[i, c0 + n_slots + slot] > 0
+    return roll, pitch, yaw, height, touch_r, touch_l, touch_target
+
+
+@njit(cache=True)
+def _scaled(state, i, qadr, lo, hi, j):
+    """Hinge j's angle scaled to [-1, 1] over its range."""
+    return 2.0 * (state[i, 1 + qadr[j]] - lo[j]) / (hi[j] - lo[j]) - 1.0
+
+
+@njit(cache=True)
+def _observe(rows, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, tilt, target, out):
+    """The 60-value observation (allsteps.md "Observation") of each row in ``rows`` into ``out``."""
+    nh = len(qadr)
+    for r in range(len(rows)):
+        i = rows[r]
+        roll, pitch, yaw, height, touch_r, touch_l, _ = _row_pose(sens, i, c0, n_slots, target[i])
+        c, s = math.cos(yaw), math.sin(yaw)
+        vx, vy, vz = state[i, qv0], state[i, qv0 + 1], state[i, qv0 + 2]
+        robot = np.empty(OBS_ROBOT)
+        robot[0], robot[1], robot[2], robot[3] = height, c * vx + s * vy, -s * vx + c * vy, vz  # yaw frame
+        robot[4], robot[5] = roll, pitch
+        for j in range(nh):
+            robot[6 + j] = _scaled(state, i, qadr, lo, hi, j)
+            robot[6 + nh + j] = 0.1 * state[i, qv0 + vadr[j]]
+        robot[6 + 2 * nh] = 1.0 if touch_r else 0.0
+        robot[7 + 2 * nh] = 1.0 if touch_l else 0.0
+        for j in range(OBS_ROBOT):
+            out[r, j] = min(max(robot[j], -5.0), 5.0)
+        for k in range(OBS_TARGETS):
+            t = min(target[i] + k, N_STONES - 1)
+            dx, dy, dz = top[i, t, 0] - sens[i, 0], top[i, t, 1] - sens[i, 1], top[i, t, 2] - sens[i, 2]
+            dist = math.hypot(dx, dy)
+            angle = math.atan2(dy, dx) - yaw
+            o = OBS_ROBOT + 5 * k
+            out[r, o], out[r, o + 1], out[r, o + 2] = math.sin(angle) * dist, math.cos(angle) * dist, dz
+            out[r, o + 3], out[r, o + 4] = tilt[i, t, 0], tilt[i, t, 1]
+
+
+@njit(cache=True)
+def _reward(actions, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, cell, target, contact_run,
+            bonus_paid, prev_dist, since_progress, steps, stall_steps, cell_reached, cell_failed,
+            reward, terms, fell, truncated):
+    """Every row's reward terms (allsteps.md "Reward and termination", TERMS order) into ``terms``
+    and their sum into ``reward``; advances the targets and counts arrivals and falls per cell."""
+    nh = len(qadr)
+    for i in range(len(target)):
+        k = target[i]
+        roll, pitch, _, height, _, _, on_target = _row_pose(sens, i, c0, n_slots, k)
+        rx, ry, rz = sens[i, 0], sens[i, 1], sens[i, 2]
+        # progress: toward the stone after the target, (d_prev - d_now) / dt
+        nxt = min(k + 1, N_STONES - 1)
+        dist = math.hypot(top[i, nxt, 0] - rx, top[i, nxt, 1] - ry)
+        progress = (prev_dist[i] - dist) / DT
+        work = effort = 0.0
+        for j in range(nh):
+            work += abs(actions[i, j] * 0.1 * state[i, qv0 + vadr[j]])
+            effort += actions[i, j] ** 2
+        energy = -(ENERGY_VEL_COEF * work / nh + ENERGY_ACT_COEF * effort / nh)
+        # step bonus once, on first contact with the target stone
+        cx, cy = top[i, k, 0], top[i, k, 1]
+        fd = min(math.hypot(sens[i, 3] - cx, sens[i, 4] - cy), math.hypot(sens[i, 6] - cx, sens[i, 7] - cy))
+        step_bonus = 0.0
+        if on_target and not bonus_paid[i]:
+            step_bonus = STEP_BONUS * math.exp(-fd / STEP_BONUS_SCALE)
+            bonus_paid[i] = True
+        contact_run[i] = contact_run[i] + 1 if on_target else 0
+        reached = on_target and contact_run[i] >= CONTACT_STEPS_TO_ADVANCE and k < N_STONES - 1
+        near = math.hypot(rx - cx, ry - cy) < TARGET_BONUS_RADIUS
+        target_bonus = TARGET_BONUS if (k == N_STONES - 1 and near) else 0.0
+        speed = -max(math.hypot(state[i, qv0], state[i, qv0 + 1]) - SPEED_LIMIT, 0.0)
+        # a fall: too low above the lowest foot, or off the stones
+        floor = min(top[i, k - 1, 2], top[i, k, 2]) + FELL_MARGIN
+        down = height <= TALL_HEIGHT or rz < floor
+        tall = FALL_PENALTY if down else TALL_BONUS
+        posture = 0.0
+        if not (PITCH_OK[0] < pitch < PITCH_OK[1]):
+            posture -= abs(pitch)
+        if not (ROLL_OK[0] < roll < ROLL_OK[1]):
+            posture -= abs(roll)
+        at_limit = 0
+        for j in range(nh):
+            at_limit += abs(_scaled(state, i, qadr, lo, hi, j)) > JOINT_LIMIT_FRACTION
+        joints = -JOINT_LIMIT_COST * at_limit
+        values = (progress, energy, step_bonus, target_bonus, speed, tall, posture, joints)  # TERMS order
+        total = 0.0
+        for j in range(len(values)):
+            terms[i, j] = values[j]
+            total += values[j]
+        reward[i] = total
+        if reached:
+            target[i] = k + 1
+            contact_run[i] = 0
+            bonus_paid[i] = False
+            nxt = min(k + 2, N_STONES - 1)
+            prev_dist[i] = math.hypot(top[i, nxt, 0] - rx, top[i, nxt, 1] - ry)
+            since_progress[i] = 0
+            if cell[i, k] >= 0:
+                cell_reached[cell[i, k]] += 1
+        else:
+            prev_dist[i] = dist
+            since_progress[i] += 1
+        if stall_steps >= 0 and since_progress[i] >= stall_steps:
+            down = True  # the stall time-out ends like a fall, no extra penalty
+        # outcomes per cell: a fall counts against the stone the episode was going for
+        if down and cell[i, target[i]] >= 0:
+            cell_failed[cell[i, target[i]]] += 1
+        fell[i] = down
+        truncated[i] = not down and steps[i] >= MAX_STEPS
+
+
 @dataclass(frozen=True)
 class Physics:
-    """Per-step readings of N simulators (shapes with a leading N), and what is derived from
-    them more than once per step (computed once in :meth:`StonesTask.read`)."""
+    """Named readings of N simulators (shapes with a leading N), from BatchPhysics's arrays:
+    for tests and accessors; the per-step maths reads the arrays directly (``_reward``)."""
 
     qpos: np.ndarray  # (N, nq)
     qvel: np.ndarray  # (N, nv)
@@ -52,18 +189,7 @@ class Physics:
     feet_pos: np.ndarray  # (N, 2, 3) right, left
     touch: np.ndarray  # (N, 2) bool: foot on any stone (in a slot)
     touch_target: np.ndarray  # (N,) bool: a foot on the env's target stone
-    ang: np.ndarray  # (N, 3) root roll, pitch, yaw
     height: np.ndarray  # (N,) root height above the lowest foot (obs[0] and the "tall" rule)
-    scaled: np.ndarray  # (N, 21) hinge angles scaled to [-1, 1] over their ranges
-
-
-def rpy(quat: np.ndarray) -> np.ndarray:
-    """(N, 4) w, x, y, z -> (N, 3) roll, pitch, yaw."""
-    w, x, y, z = quat.T
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1, 1))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.stack([roll, pitch, yaw], axis=1)
 
 
 class StonesTask:
@@ -131,8 +257,7 @@ class StonesTask:
         qpos, root, quat = physics.qpos[rows], s[:, SENSOR_ROOT_POS], s[:, SENSOR_ROOT_QUAT]
         feet = s[:, SENSOR_FEET_POS].reshape(n, 2, 3)
         return Physics(qpos, physics.qvel[rows], root, quat, feet, touch, touch_target,
-                       ang=rpy(quat), height=root[:, 2] - feet[:, :, 2].min(axis=1),
-                       scaled=2.0 * (qpos[:, self.qadr] - self.lo) / (self.hi - self.lo) - 1.0)
+                       height=root[:, 2] - feet[:, :, 2].min(axis=1))
 
     # ---- reset ------------------------------------------------------------------------------------
     def reset_one(self, i: int, data: mujoco.MjData, rng: np.random.Generator) -> None:
@@ -166,80 +291,30 @@ class StonesTask:
         return self.stone_mocap[i % self.n_slots], pos, self.stone_quat[rows, j]
 
     # ---- maths ------------------------------------------------------------------------------------
-    def _stone(self, k: np.ndarray) -> np.ndarray:
-        return np.minimum(k, N_STONES - 1)
+    def _kernel_args(self, physics: BatchPhysics) -> tuple:
+        return (physics.state, physics.sensordata, 1 + self.model.nq, self.qadr, self.vadr, self.lo, self.hi,
+                self.contacts.start, self.n_slots)
 
-    def progress_distance(self, ph: Physics) -> np.ndarray:
-        d = self.top[self._rows, self._stone(self.target + 1), :2] - ph.root_pos[:, :2]
-        return np.hypot(d[:, 0], d[:, 1])
+    def observe(self, physics: BatchPhysics, rows: np.ndarray | None = None) -> np.ndarray:
+        """(len(rows), OBS_DIM) float32 observations of task rows ``rows`` (default all)."""
+        rows = self._rows if rows is None else np.asarray(rows, np.int64)
+        out = np.empty((len(rows), OBS_DIM), np.float32)
+        _observe(rows, *self._kernel_args(physics), self.top, self.tilt, self.target, out)
+        return out
 
-    def observe(self, ph: Physics, rows: np.ndarray | None = None) -> np.ndarray:
-        """Observations of the rows ``ph`` was read for (default all)."""
-        rows = self._rows if rows is None else rows
-        ang = ph.ang
-        yaw = ang[:, 2]
-        c, s = np.cos(yaw), np.sin(yaw)
-        v = ph.qvel[:, 0:3]
-        vel = np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1], v[:, 2]], axis=1)  # yaw frame
-        robot = np.concatenate([ph.height[:, None], vel, ang[:, :2], ph.scaled,
-                                0.1 * ph.qvel[:, self.vadr], ph.touch.astype(float)], axis=1)
-        parts = [np.clip(robot, -5.0, 5.0)]
-        for k in range(OBS_TARGETS):
-            i = self._stone(self.target[rows] + k)
-            d = self.top[rows, i] - ph.root_pos
-            dist = np.hypot(d[:, 0], d[:, 1])
-            angle = np.arctan2(d[:, 1], d[:, 0]) - yaw
-            parts.append(np.stack([np.sin(angle) * dist, np.cos(angle) * dist, d[:, 2],
-                                   self.tilt[rows, i, 0], self.tilt[rows, i, 1]], axis=1))
-        return np.concatenate(parts, axis=1).astype(np.float32)
+    def reward(self, physics: BatchPhysics, actions: np.ndarray):
+        """Reward terms after a control step; advances targets and counts cell outcomes.
 
-    def reward(self, ph: Physics, actions: np.ndarray):
-        """Reward terms after a control step; advances targets. -> (reward, terms, fell, truncated)."""
-        rows = self._rows
-        dist = self.progress_distance(ph)
-        terms = {"progress": (self.prev_dist - dist) / DT}
-        qdot = ph.qvel[:, self.vadr]
-        terms["energy"] = -(ENERGY_VEL_COEF * np.abs(actions * 0.1 * qdot).mean(axis=1)
-                            + ENERGY_ACT_COEF * (actions ** 2).mean(axis=1))
-        # Step bonus once, on first contact with the target stone.
-        centre = self.top[rows, self.target, :2]
-        fd = np.hypot(*(ph.feet_pos[:, :, :2] - centre[:, None, :]).transpose(2, 0, 1)).min(axis=1)
-        pay = ph.touch_target & ~self.bonus_paid
-        terms["step_bonus"] = np.where(pay, STEP_BONUS * np.exp(-fd / STEP_BONUS_SCALE), 0.0)
-        self.bonus_paid |= pay
-        self.contact_run = np.where(ph.touch_target, self.contact_run + 1, 0)
-        reached = ph.touch_target & (self.contact_run >= CONTACT_STEPS_TO_ADVANCE) & (self.target < N_STONES - 1)
-        last = self.target == N_STONES - 1
-        near = np.hypot(*(ph.root_pos[:, :2] - centre).T) < TARGET_BONUS_RADIUS
-        terms["target_bonus"] = np.where(last & near, TARGET_BONUS, 0.0)
-        terms["speed"] = -np.maximum(np.hypot(ph.qvel[:, 0], ph.qvel[:, 1]) - SPEED_LIMIT, 0.0)
-        floor = np.minimum(self.top[rows, self.target - 1, 2], self.top[rows, self.target, 2]) + FELL_MARGIN
-        fell = (ph.height <= TALL_HEIGHT) | (ph.root_pos[:, 2] < floor)
-        terms["tall"] = np.where(fell, FALL_PENALTY, TALL_BONUS)
-        roll, pitch = ph.ang[:, 0], ph.ang[:, 1]
-        bad_pitch = ~((PITCH_OK[0] < pitch) & (pitch < PITCH_OK[1]))
-        bad_roll = ~((ROLL_OK[0] < roll) & (roll < ROLL_OK[1]))
-        terms["posture"] = -(np.where(bad_pitch, np.abs(pitch), 0.0) + np.where(bad_roll, np.abs(roll), 0.0))
-        terms["joints"] = -JOINT_LIMIT_COST * (np.abs(ph.scaled) > JOINT_LIMIT_FRACTION).sum(axis=1)
-        self.target = np.where(reached, self.target + 1, self.target)
-        self.contact_run = np.where(reached, 0, self.contact_run)
-        self.bonus_paid &= ~reached
-        self.prev_dist = np.where(reached, self.progress_distance(ph), dist)
-        reward = sum(terms[k] for k in TERMS)
-        self.since_progress = np.where(reached, 0, self.since_progress + 1)
-        if self.stall_steps is not None:
-            fell = fell | (self.since_progress >= self.stall_steps)  # ends like a fall, no extra penalty
-        self._count_outcomes(reached, fell)
-        truncated = ~fell & (self.steps >= MAX_STEPS)
+        -> (reward (N,), terms (N, len(TERMS)) in TERMS order, fell (N,), truncated (N,)).
+        """
+        n = self.n
+        reward, terms = np.empty(n), np.empty((n, len(TERMS)))
+        fell, truncated = np.empty(n, bool), np.empty(n, bool)
+        stall = -1 if self.stall_steps is None else int(self.stall_steps)
+        _reward(np.ascontiguousarray(actions, np.float64), *self._kernel_args(physics), self.top, self.cell,
+                self.target, self.contact_run, self.bonus_paid, self.prev_dist, self.since_progress, self.steps,
+                stall, self.cell_reached, self.cell_failed, reward, terms, fell, truncated)
         return reward, terms, fell, truncated
-
-    def _count_outcomes(self, reached: np.ndarray, fell: np.ndarray) -> None:
-        """Per (yaw, pitch) cell: arrivals, and episodes ended on the way (``reached`` is judged
-        on the target before this step's advance, ``fell`` on the one after)."""
-        c = self.cell[self._rows, self.target - reached]  # the stone just reached where reached
-        np.add.at(self.cell_reached, c[reached & (c >= 0)], 1)
-        c = self.cell[self._rows, self.target]
-        np.add.at(self.cell_failed, c[fell & (c >= 0)], 1)
 
     # ---- snapshot of one row -----------------------------------------------------------------
     _FIELDS = ("level", "top", "tilt", "stone_yaw", "stone_pos", "stone_quat", "cell", "target", "contact_run",

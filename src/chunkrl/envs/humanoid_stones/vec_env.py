@@ -52,7 +52,7 @@ class HumanoidStonesVecEnv(VecEnv):
     def reset(self) -> np.ndarray:
         for i in range(self.num_envs):
             self._reset_one(i)
-        return self.task.observe(self.task.read(self.physics))
+        return self.task.observe(self.physics)
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.clip(np.asarray(actions, np.float64).reshape(self.num_envs, -1), -1.0, 1.0)
@@ -62,9 +62,9 @@ class HumanoidStonesVecEnv(VecEnv):
         self.physics.step(self._actions)
         self.physics_seconds += time.perf_counter() - t0  # read by benchmarks/humanoid_vec_env.py
         self.task.steps += 1
-        obs, reward, terms, fell, truncated, finite, _ = step_outputs(self.task, self.physics, self._actions)
+        obs, reward, terms, fell, truncated, finite = step_outputs(self.task, self.physics, self._actions)
         dones = fell | truncated
-        per_env_terms = np.stack([terms[k] for k in TERMS], axis=1).tolist()
+        per_env_terms = terms.tolist()
         stones = (self.task.target - 1).tolist()
         infos = [{"reward_terms": dict(zip(TERMS, r)), "stones_reached": k} for r, k in zip(per_env_terms, stones)]
         for i in np.flatnonzero(dones):
@@ -73,7 +73,7 @@ class HumanoidStonesVecEnv(VecEnv):
             self._reset_one(i)
         if dones.any():  # first observations of the new episodes, for the reset rows only
             rows = np.flatnonzero(dones)
-            obs[rows] = self.task.observe(self.task.read(self.physics, rows), rows)
+            obs[rows] = self.task.observe(self.physics, rows)
         return obs, reward.astype(np.float32), dones, infos
 
     def close(self) -> None:

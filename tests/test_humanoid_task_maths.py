@@ -1,0 +1,140 @@
+"""The humanoid task's compiled per-step maths against a plain numpy transcription of the rules.
+
+The oracle below is the task's earlier numpy implementation (sessions 3-6), written from
+allsteps.md "Observation" and "Reward and termination"; the compiled loops in task.py
+replaced it for speed and must give the same numbers: observations bit for bit, reward
+terms to rounding, the same targets, falls and cell counts.
+"""
+
+import numpy as np
+import pytest
+
+from chunkrl.envs.humanoid_stones import task as T
+from chunkrl.envs.humanoid_stones.physics import SENSOR_FEET_POS, SENSOR_ROOT_POS, SENSOR_ROOT_QUAT
+from chunkrl.envs.humanoid_stones.stones import GRID, N_STONES
+from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
+
+FIELDS = ("top", "tilt", "cell", "target", "contact_run", "bonus_paid", "prev_dist", "since_progress", "steps",
+          "cell_reached", "cell_failed")
+
+
+def rpy(quat):
+    w, x, y, z = quat.T
+    return np.stack([np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
+                     np.arcsin(np.clip(2 * (w * y - z * x), -1, 1)),
+                     np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))], axis=1)
+
+
+def readings(task, physics):
+    s, n = physics.sensordata, task.n
+    counts = s[:, task.contacts].reshape(n, 2, task.n_slots) > 0
+    feet = s[:, SENSOR_FEET_POS].reshape(n, 2, 3)
+    root = s[:, SENSOR_ROOT_POS]
+    return dict(qpos=physics.qpos, qvel=physics.qvel, root=root, feet=feet, touch=counts.any(axis=2),
+                ang=rpy(s[:, SENSOR_ROOT_QUAT]), height=root[:, 2] - feet[:, :, 2].min(axis=1),
+                scaled=2.0 * (physics.qpos[:, task.qadr] - task.lo) / (task.hi - task.lo) - 1.0,
+                counts=counts)
+
+
+def observe_reference(task, st, ph):
+    rows = np.arange(task.n)
+    yaw = ph["ang"][:, 2]
+    c, s = np.cos(yaw), np.sin(yaw)
+    v = ph["qvel"][:, 0:3]
+    vel = np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1], v[:, 2]], axis=1)
+    robot = np.concatenate([ph["height"][:, None], vel, ph["ang"][:, :2], ph["scaled"],
+                            0.1 * ph["qvel"][:, task.vadr], ph["touch"].astype(float)], axis=1)
+    parts = [np.clip(robot, -5.0, 5.0)]
+    for k in range(T.OBS_TARGETS):
+        i = np.minimum(st["target"] + k, N_STONES - 1)
+        d = st["top"][rows, i] - ph["root"]
+        dist = np.hypot(d[:, 0], d[:, 1])
+        angle = np.arctan2(d[:, 1], d[:, 0]) - yaw
+        parts.append(np.stack([np.sin(angle) * dist, np.cos(angle) * dist, d[:, 2],
+                               st["tilt"][rows, i, 0], st["tilt"][rows, i, 1]], axis=1))
+    return np.concatenate(parts, axis=1).astype(np.float32)
+
+
+def reward_reference(task, st, ph, actions):
+    """One control step's terms; updates the task arrays ``st`` as the task does."""
+    rows = np.arange(task.n)
+    tgt = st["target"]
+    touch_target = ph["counts"][rows, :, tgt % task.n_slots].any(axis=1)
+    nxt = lambda k: np.minimum(k + 1, N_STONES - 1)
+    dist = np.hypot(*(st["top"][rows, nxt(tgt), :2] - ph["root"][:, :2]).T)
+    terms = {"progress": (st["prev_dist"] - dist) / T.DT}
+    qdot = ph["qvel"][:, task.vadr]
+    terms["energy"] = -(T.ENERGY_VEL_COEF * np.abs(actions * 0.1 * qdot).mean(axis=1)
+                        + T.ENERGY_ACT_COEF * (actions ** 2).mean(axis=1))
+    centre = st["top"][rows, tgt, :2]
+    fd = np.hypot(*(ph["feet"][:, :, :2] - centre[:, None, :]).transpose(2, 0, 1)).min(axis=1)
+    pay = touch_target & ~st["bonus_paid"]
+    terms["step_bonus"] = np.where(pay, T.STEP_BONUS * np.exp(-fd / T.STEP_BONUS_SCALE), 0.0)
+    st["bonus_paid"] |= pay
+    st["contact_run"] = np.where(touch_target, st["contact_run"] + 1, 0)
+    reached = touch_target & (st["contact_run"] >= T.CONTACT_STEPS_TO_ADVANCE) & (tgt < N_STONES - 1)
+    near = np.hypot(*(ph["root"][:, :2] - centre).T) < T.TARGET_BONUS_RADIUS
+    terms["target_bonus"] = np.where((tgt == N_STONES - 1) & near, T.TARGET_BONUS, 0.0)
+    terms["speed"] = -np.maximum(np.hypot(ph["qvel"][:, 0], ph["qvel"][:, 1]) - T.SPEED_LIMIT, 0.0)
+    floor = np.minimum(st["top"][rows, tgt - 1, 2], st["top"][rows, tgt, 2]) + T.FELL_MARGIN
+    fell = (ph["height"] <= T.TALL_HEIGHT) | (ph["root"][:, 2] < floor)
+    terms["tall"] = np.where(fell, T.FALL_PENALTY, T.TALL_BONUS)
+    roll, pitch = ph["ang"][:, 0], ph["ang"][:, 1]
+    bad_pitch = ~((T.PITCH_OK[0] < pitch) & (pitch < T.PITCH_OK[1]))
+    bad_roll = ~((T.ROLL_OK[0] < roll) & (roll < T.ROLL_OK[1]))
+    terms["posture"] = -(np.where(bad_pitch, np.abs(pitch), 0.0) + np.where(bad_roll, np.abs(roll), 0.0))
+    terms["joints"] = -T.JOINT_LIMIT_COST * (np.abs(ph["scaled"]) > T.JOINT_LIMIT_FRACTION).sum(axis=1)
+    st["target"] = np.where(reached, tgt + 1, tgt)
+    st["contact_run"] = np.where(reached, 0, st["contact_run"])
+    st["bonus_paid"] &= ~reached
+    after = np.hypot(*(st["top"][rows, nxt(st["target"]), :2] - ph["root"][:, :2]).T)
+    st["prev_dist"] = np.where(reached, after, dist)
+    st["since_progress"] = np.where(reached, 0, st["since_progress"] + 1)
+    if task.stall_steps is not None:
+        fell = fell | (st["since_progress"] >= task.stall_steps)
+    c = st["cell"][rows, st["target"] - reached]
+    np.add.at(st["cell_reached"], c[reached & (c >= 0)], 1)
+    c = st["cell"][rows, st["target"]]
+    np.add.at(st["cell_failed"], c[fell & (c >= 0)], 1)
+    truncated = ~fell & (st["steps"] >= T.MAX_STEPS)
+    return np.stack([terms[k] for k in T.TERMS], axis=1), fell, truncated
+
+
+@pytest.mark.parametrize("level", [1, 5])
+def test_compiled_task_maths_match_the_numpy_rules(level):
+    n = 24
+    venv = HumanoidStonesVecEnv(n, seed=3, curriculum_level=level, stall_steps=60)
+    venv.task.cell_probs = np.full((GRID, GRID), 1.0 / GRID ** 2) if level == 5 else None
+    task, physics = venv.task, venv.physics
+    venv.reset()
+    rng = np.random.default_rng(0)
+    arrivals = falls = 0
+    for step in range(250):
+        actions = rng.uniform(-0.4, 0.4, (n, 21))
+        if step % 50 == 0:  # a few rows near the end of their sequence or of the episode
+            task.target[:3] = N_STONES - 1 - np.arange(3) % 2
+            task.steps[3:5] = T.MAX_STEPS - 1
+        physics.step(actions)
+        task.steps += 1
+        st = {k: np.copy(getattr(task, k)) for k in FIELDS}
+        ph = readings(task, physics)
+        terms_ref, fell_ref, trunc_ref = reward_reference(task, st, ph, actions)
+        obs_ref = observe_reference(task, st, ph)
+        reward, terms, fell, truncated = task.reward(physics, actions)
+        np.testing.assert_allclose(terms, terms_ref, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(reward, terms_ref.sum(axis=1), rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(fell, fell_ref)
+        np.testing.assert_array_equal(truncated, trunc_ref)
+        for k in FIELDS:
+            np.testing.assert_array_equal(getattr(task, k), st[k], err_msg=k)
+        np.testing.assert_array_equal(task.observe(physics), obs_ref)
+        arrivals += int((terms[:, T.TERMS.index("step_bonus")] > 0).sum())
+        falls += int(fell.sum())
+        for i in np.flatnonzero(fell | truncated):
+            venv._reset_one(i)
+        # the rows just reset, as the vec env observes them
+        rows = np.flatnonzero(fell | truncated)
+        if rows.size:
+            full = observe_reference(task, {k: getattr(task, k) for k in FIELDS}, readings(task, physics))
+            np.testing.assert_array_equal(task.observe(physics, rows), full[rows])
+    assert falls > 10 and arrivals > 0  # the comparison covered ends of episodes and step bonuses
