@@ -208,9 +208,24 @@ def test_thread_chooser_times_both_settings_and_keeps_the_faster():
         k = tc.choose()
         picks.append(k)
         tc.record(speed[k])
-    assert picks[0] == 2 and picks[1] == 1  # one slow update, then back to one thread
-    assert picks[2:].count(1) >= 6  # only the every-5th re-timing goes back to two
+    # the median of the last 3 turns after two slow updates (the third pick here is the every-5th
+    # re-timing of the slower setting, which is now two threads)
+    assert picks[:4] == [2, 2, 2, 1]
+    assert picks[4:].count(1) >= 5  # only the every-5th re-timing goes back to two
     assert ThreadChooser(1).choose() == 1
+
+
+def test_thread_chooser_is_not_thrown_by_one_stalled_update():
+    from chunkrl.experts.ppo import ThreadChooser
+
+    tc = ThreadChooser(2, explore_every=20)
+    speed = {1: 7.0, 2: 5.0}
+    picks = []
+    for step in range(12):
+        k = tc.choose()
+        picks.append(k)
+        tc.record(64.0 if step == 4 else speed[k])  # the trainer paused for a minute in one update
+    assert picks[2:] == [2] * 10  # an average would have held it on one thread after the stall
 
 
 def test_reward_normalised_expert_gives_v_o_in_return_units(tmp_path):

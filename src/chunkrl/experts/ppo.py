@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections import deque
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -215,27 +216,35 @@ class ThreadChooser:
     minibatch) but make it ~7x *slower* (240 ms) while another process holds a core:
     OpenMP's spinning barriers then wait on a descheduled thread (OMP_WAIT_POLICY=PASSIVE
     avoids that but costs 42.7 ms idle). So both settings are timed as training runs: the
-    faster one is used, and the other is re-tried every ``explore_every`` updates."""
+    faster one is used, and the other is re-tried every ``explore_every`` updates.
 
-    def __init__(self, n: int, explore_every: int = 20, ema: float = 0.5):
+    Each setting's time is the lower median of its last ``window`` updates, so one stalled
+    update (the trainer paused for a benchmark, a burst of other work) does not decide:
+    with an average (sessions 4-6) a single 64 s update held the run on one thread, 7.2 s
+    per update instead of ~5.2 s, for tens of updates after the stall (session 7)."""
+
+    def __init__(self, n: int, explore_every: int = 20, window: int = 3):
         self.options = sorted({1, max(1, int(n))})
-        self.seconds = {k: None for k in self.options}
-        self.explore_every, self.ema = explore_every, ema
+        self.history: dict[int, deque] = {k: deque(maxlen=window) for k in self.options}
+        self.explore_every = explore_every
         self.count, self.current = 0, self.options[-1]
 
+    def seconds(self, k: int) -> float | None:
+        h = sorted(self.history[k])
+        return h[(len(h) - 1) // 2] if h else None
+
     def record(self, seconds: float) -> None:
-        old = self.seconds[self.current]
-        self.seconds[self.current] = seconds if old is None else self.ema * seconds + (1 - self.ema) * old
+        self.history[self.current].append(seconds)
 
     def choose(self) -> int:
         self.count += 1
-        untried = [k for k in self.options if self.seconds[k] is None]
+        untried = [k for k in self.options if not self.history[k]]
         if untried:
             self.current = untried[0]
         elif len(self.options) > 1 and self.count % self.explore_every == 0:
-            self.current = max(self.options, key=self.seconds.get)  # re-time the slower one
+            self.current = max(self.options, key=self.seconds)  # re-time the slower one
         else:
-            self.current = min(self.options, key=self.seconds.get)
+            self.current = min(self.options, key=self.seconds)
         return self.current
 
 
