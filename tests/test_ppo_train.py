@@ -371,7 +371,7 @@ def test_progress_evaluations_are_logged_on_schedule_and_switched_on_by_a_resume
 
     from chunkrl.envs import make_env
     from chunkrl.evaluation.evaluate import run_episodes
-    from chunkrl.experts.ppo import PROGRESS_EVAL_SEED, preset, train_expert
+    from chunkrl.experts.ppo import PROGRESS_EVAL_SEED, preset, read_run_config, train_expert
     from chunkrl.runtime.executors import SingleStepExecutor
 
     run = tmp_path / "run"
@@ -381,7 +381,8 @@ def test_progress_evaluations_are_logged_on_schedule_and_switched_on_by_a_resume
     train_expert(cfg, run, progress=False)
     assert not (run / "eval_log.jsonl").exists()  # off by default
     shutil.copy(run / "model.zip", tmp_path / "at2048.zip")
-    train_expert(cfg, run, resume=True, progress=False, total_timesteps=2048 + 4 * 1024, progress_eval_every=2048)
+    train_expert(cfg, run, resume=True, progress=False, total_timesteps=2048 + 4 * 1024, progress_eval_every=2048,
+                 ent_coef=0.01)
     log = [json.loads(x) for x in (run / "eval_log.jsonl").read_text().splitlines()]
     # 4 envs x 256 steps per roll-out: at the first roll-out's end (none logged yet), then every 2048 steps
     assert [r["timesteps"] for r in log] == [3072, 5120]
@@ -395,6 +396,7 @@ def test_progress_evaluations_are_logged_on_schedule_and_switched_on_by_a_resume
     assert log[1]["evals"][0]["mean"] != e["mean"]  # a later policy
     changed = json.loads((run / "config.json").read_text())["changed"]
     assert changed[-1]["progress_eval_every"] == [0, 2048] and changed[-1]["from_timesteps"] == 2048
+    assert changed[-1]["ent_coef"] == [0.0, 0.01] and read_run_config(run).ent_coef == 0.01
 
 
 def test_adaptive_sampling_moves_the_stones_to_the_cells_the_policy_is_learning(tmp_path):
@@ -413,7 +415,7 @@ def test_adaptive_sampling_moves_the_stones_to_the_cells_the_policy_is_learning(
 
     with pytest.raises(ValueError):
         replace(preset("pendulum"), adaptive_sampling=True)  # no curriculum to go with
-    for bad in (dict(gamma=0.0), dict(adaptive_target=1.0), dict(progress_eval_episodes=0)):
+    for bad in (dict(gamma=0.0), dict(adaptive_target=1.0), dict(progress_eval_episodes=0), dict(ent_coef=-0.1)):
         with pytest.raises(ValueError):
             replace(preset("humanoid"), **bad)
     cfg = replace(preset("humanoid"), adaptive_sampling=True)

@@ -120,6 +120,8 @@ class PPOExpertConfig:
             raise ValueError("adaptive_sampling needs the humanoid's curriculum (curriculum=True)")
         if not 0 < self.gamma <= 1:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
+        if not self.ent_coef >= 0:
+            raise ValueError(f"ent_coef must be >= 0, got {self.ent_coef}")
         self.sampling_config()  # validates the adaptive settings
 
     def sampling_config(self):
@@ -503,7 +505,8 @@ def _segments_wall(log: list[dict]) -> float:
     return total + last
 
 
-RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_levels", "adaptive_sampling")
+RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_levels", "adaptive_sampling",
+                    "ent_coef")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 
