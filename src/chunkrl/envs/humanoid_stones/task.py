@@ -10,9 +10,8 @@ of physics (profiled, 16 envs); numpy array code over all rows, ~0.6 ms per 100-
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import math
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -51,16 +50,19 @@ TERMS = ("progress", "energy", "step_bonus", "target_bonus", "speed", "tall", "p
 # ``state`` rows (time, qpos, qvel: qpos[j] = state[1 + j], qvel[j] = state[qv0 + j]) and
 # ``sensordata`` rows (physics.SENSOR_*: root xpos 0:3, feet xpos 3:9, root xquat 9:13, then the
 # foot-major (foot, slot) contact counts from ``c0``).
+_ROOT, _FEET, _QUAT = SENSOR_ROOT_POS.start, SENSOR_FEET_POS.start, SENSOR_ROOT_QUAT.start
+_RIGHT, _LEFT = _FEET, _FEET + 3
+
 
 @njit(cache=True)
 def _row_pose(sens, i, c0, n_slots, target):
     """Root roll, pitch, yaw; height above the lowest foot; (right, left) foot on any stone; a
     foot on the target stone's slot."""
-    w, x, y, z = sens[i, 9], sens[i, 10], sens[i, 11], sens[i, 12]
+    w, x, y, z = sens[i, _QUAT], sens[i, _QUAT + 1], sens[i, _QUAT + 2], sens[i, _QUAT + 3]
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = math.asin(min(max(2 * (w * y - z * x), -1.0), 1.0))
     yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    height = sens[i, 2] - min(sens[i, 5], sens[i, 8])
+    height = sens[i, _ROOT + 2] - min(sens[i, _RIGHT + 2], sens[i, _LEFT + 2])
     touch_r = touch_l = False
     for k in range(n_slots):
         touch_r |= sens[i, c0 + k] > 0
@@ -97,7 +99,8 @@ def _observe(rows, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, tilt,
             out[r, j] = min(max(robot[j], -5.0), 5.0)
         for k in range(OBS_TARGETS):
             t = min(target[i] + k, N_STONES - 1)
-            dx, dy, dz = top[i, t, 0] - sens[i, 0], top[i, t, 1] - sens[i, 1], top[i, t, 2] - sens[i, 2]
+            dx, dy, dz = (top[i, t, 0] - sens[i, _ROOT], top[i, t, 1] - sens[i, _ROOT + 1],
+                          top[i, t, 2] - sens[i, _ROOT + 2])
             dist = math.hypot(dx, dy)
             angle = math.atan2(dy, dx) - yaw
             o = OBS_ROBOT + 5 * k
@@ -115,7 +118,7 @@ def _reward(actions, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, cel
     for i in range(len(target)):
         k = target[i]
         roll, pitch, _, height, _, _, on_target = _row_pose(sens, i, c0, n_slots, k)
-        rx, ry, rz = sens[i, 0], sens[i, 1], sens[i, 2]
+        rx, ry, rz = sens[i, _ROOT], sens[i, _ROOT + 1], sens[i, _ROOT + 2]
         # progress: toward the stone after the target, (d_prev - d_now) / dt
         nxt = min(k + 1, N_STONES - 1)
         dist = math.hypot(top[i, nxt, 0] - rx, top[i, nxt, 1] - ry)
@@ -127,7 +130,8 @@ def _reward(actions, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, cel
         energy = -(ENERGY_VEL_COEF * work / nh + ENERGY_ACT_COEF * effort / nh)
         # step bonus once, on first contact with the target stone
         cx, cy = top[i, k, 0], top[i, k, 1]
-        fd = min(math.hypot(sens[i, 3] - cx, sens[i, 4] - cy), math.hypot(sens[i, 6] - cx, sens[i, 7] - cy))
+        fd = min(math.hypot(sens[i, _RIGHT] - cx, sens[i, _RIGHT + 1] - cy),
+                 math.hypot(sens[i, _LEFT] - cx, sens[i, _LEFT + 1] - cy))
         step_bonus = 0.0
         if on_target and not bonus_paid[i]:
             step_bonus = STEP_BONUS * math.exp(-fd / STEP_BONUS_SCALE)
