@@ -432,7 +432,8 @@ def test_adaptive_sampling_moves_the_stones_to_the_cells_the_policy_is_learning(
     cb.on_rollout_end()
     p = venv.task.cell_probs.ravel()
     assert p[mid] > p[easy] > p[hard]  # 0.85 success is where the samples go; 0.0 success almost never
-    assert p[mid] / p[easy] == pytest.approx(np.exp(10 * (abs(201 / 202 - 0.85) - abs(86 / 102 - 0.85))))
+    best = 201 / 202  # the preset scores each cell over the best cell's success (the easy one here)
+    assert p[mid] / p[easy] == pytest.approx(np.exp(10 * (abs(1 - 0.85) - abs(86 / 102 / best - 0.85))))
     venv.reset()  # layouts from the new distribution: the cells' shares follow p
     cells = venv.task.cell[:, N_FLAT:].ravel()
     assert np.all(cells >= 0) and (cells == mid).mean() > 0.1  # p[mid] ~ 0.2 (uniform: 0.008)
@@ -443,3 +444,25 @@ def test_adaptive_sampling_moves_the_stones_to_the_cells_the_policy_is_learning(
     from chunkrl.rundir import write_config
     write_config(tmp_path, cfg, kind="ppo-expert")
     assert plot_stone_cells(tmp_path, tmp_path / "cells.png").stat().st_size > 10_000
+
+
+def test_adaptive_sampler_normalised_score_aims_at_the_frontier_below_the_best_cell():
+    """Every cell below the 0.85 target (a noisy training policy): scored as is, the easiest
+    cells draw the most stones; relative to the best cell (ALLSTEPS: V / max |V|), the cell
+    at 85 % of the best does."""
+    import numpy as np
+
+    from chunkrl.envs.humanoid_stones.curriculum import AdaptiveSampler, AdaptiveSamplingConfig
+    from chunkrl.envs.humanoid_stones.stones import GRID
+
+    def sampler(normalise):
+        s = AdaptiveSampler(AdaptiveSamplingConfig(normalise=normalise))
+        s.reached[:], s.failed[:] = 798.0, 199.0  # success (798 + 1) / (997 + 2) = 0.80
+        s.reached[7], s.failed[7] = 678.0, 321.0  # 0.68 = 0.85 x 0.80: the frontier
+        return s
+
+    plain, relative = sampler(False).probs().ravel(), sampler(True).probs().ravel()
+    assert plain[7] < plain[0] and np.argmax(plain) != 7
+    assert np.argmax(relative) == 7 and relative[7] > 3 * relative[0]
+    np.testing.assert_allclose(sampler(True).score().max(), 1.0)
+    assert plain.shape == (GRID * GRID,) and np.isclose(relative.sum(), 1.0)

@@ -37,7 +37,8 @@ def cmd_train_expert(args) -> int:
     ref = train_expert(cfg, Path(args.out), resume=args.resume, progress=not args.no_progress,
                        total_timesteps=args.timesteps, progress_eval_every=args.progress_eval_every,
                        progress_eval_levels=tuple(args.progress_eval_levels) if args.progress_eval_levels else None,
-                       adaptive_sampling=True if args.adaptive_sampling else None, ent_coef=args.ent_coef)
+                       adaptive_sampling=True if args.adaptive_sampling else None,
+                       adaptive_normalise=True if args.adaptive_normalise else None, ent_coef=args.ent_coef)
     e = ref["expert"]
     print(f"expert {args.task}: mean {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "
           f"{e['episodes']} episodes; reference ({ref['reference_policy']}) {ref['reference']['mean']:.1f}; "
@@ -343,6 +344,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--adaptive-sampling", action="store_true",
                    help="humanoid: draw each stone's (yaw, pitch) cell where the policy succeeds ~85%% of the time "
                         "(envs/humanoid_stones/curriculum.py); r and tilts from the curriculum level")
+    t.add_argument("--adaptive-normalise", action="store_true",
+                   help="humanoid, adaptive sampling: score each cell by its success over the best cell's "
+                        "(ALLSTEPS's normalised value; the preset's default for new runs)")
     t.add_argument("--ent-coef", type=float, metavar="C",
                    help="PPO entropy bonus (default: the task preset); on --resume, recorded as a change")
     t.add_argument("--normalize-reward", action="store_true",

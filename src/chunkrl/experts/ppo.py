@@ -106,6 +106,10 @@ class PPOExpertConfig:
     adaptive_target: float = 0.85
     adaptive_sharpness: float = 10.0
     adaptive_decay: float = 0.9
+    adaptive_normalise: bool = False
+    """Adaptive sampling scores a cell by its success over the best cell's (curriculum.py, why);
+    False, the success itself, is what runs configured before this field meant (the humanoid
+    preset sets True)."""
 
     def __post_init__(self):
         if self.actor not in ("mlp", "allsteps"):
@@ -127,7 +131,8 @@ class PPOExpertConfig:
     def sampling_config(self):
         from chunkrl.envs.humanoid_stones.curriculum import AdaptiveSamplingConfig
 
-        return AdaptiveSamplingConfig(self.adaptive_target, self.adaptive_sharpness, self.adaptive_decay)
+        return AdaptiveSamplingConfig(self.adaptive_target, self.adaptive_sharpness, self.adaptive_decay,
+                                      self.adaptive_normalise)
 
 
 # Pendulum: rl-zoo3's tuned PPO settings (gamma 0.9, gSDE), thesis network 128-128-64 ReLU.
@@ -153,7 +158,7 @@ PRESETS: dict[str, PPOExpertConfig] = {
         lr_decay_per_update=0.99, lr_min=3e-5,
         adam_eps=1e-5, max_grad_norm=2.0, ent_coef=0.0, vf_coef=1.0,
         log_std_init=-1.5, curriculum=True, stall_steps=120, checkpoint_every=200_000, eval_episodes=20,
-        progress_eval_every=2_000_000,
+        progress_eval_every=2_000_000, adaptive_normalise=True,
         update_threads=2, bf16_trunks=True, fused_adam=True),
     "pointmass": PPOExpertConfig(
         task="pointmass", hidden=(256, 256, 256), total_timesteps=2_000_000, n_envs=8, n_steps=1024,
@@ -506,7 +511,7 @@ def _segments_wall(log: list[dict]) -> float:
 
 
 RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_levels", "adaptive_sampling",
-                    "ent_coef")
+                    "adaptive_normalise", "ent_coef")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 

@@ -10,7 +10,14 @@ its stones that were reached,
 
     s_c = (R_c + 1) / (R_c + F_c + 2),   R, F <- decay x R, F + this update's arrivals, falls,
 
-and p_c = softmax(-sharpness |s_c - target|). Why not the critic: a counterfactual stone
+and p_c = softmax(-sharpness |s_c / max_c' s_c' - target|) (``normalise``, as ALLSTEPS divides V by
+its largest value over the cells; without it, p_c uses s_c itself). Why normalise (session 7):
+the training policy is noisy, so even its easiest cells top out at s ~ 0.83 (101-106M steps:
+flat pitch bins 0.81-0.83, +40 deg 0.57, -40 deg 0.74); against an absolute target of 0.85 every
+cell lay below it and the softmax put the most weight on the *easiest* cells (pitch +40 deg
+drew 1.8 % of the stones, the near-flat bins ~12 % each), the opposite of a frontier. Relative
+to the best cell, 0.85 falls on the cells the policy reaches ~15 % less often than its best:
+the big steps up and down. Why not the critic: a counterfactual stone
 after next needs the root-frame observation rebuilt per cell for every probed state, and
 the critic's value of a 1000-step episode mostly counts tall bonuses, not this one step;
 arrival counts need nothing but the episodes already run (~1,000 stones per 40k-step
@@ -36,6 +43,8 @@ class AdaptiveSamplingConfig:
     """The softmax's slope in |s - target| (ALLSTEPS: 10)."""
     decay: float = 0.9
     """Per PPO update: the weight the counts so far keep (memory ~10 updates)."""
+    normalise: bool = True
+    """Score a cell by its success relative to the best cell's (ALLSTEPS: V / max |V|)."""
 
     def __post_init__(self):
         if not 0.0 < self.target < 1.0 or self.sharpness <= 0.0 or not 0.0 <= self.decay < 1.0:
@@ -68,8 +77,14 @@ class AdaptiveSampler:
         """(GRID, GRID) smoothed success rate per (yaw bin, pitch bin)."""
         return ((self.reached + 1.0) / (self.reached + self.failed + 2.0)).reshape(GRID, GRID)
 
+    def score(self) -> np.ndarray:
+        """(GRID, GRID) what the target is compared with: the success rate, or (``normalise``)
+        the success rate over the best cell's."""
+        s = self.success()
+        return s / s.max() if self.config.normalise else s
+
     def probs(self) -> np.ndarray:
-        logits = -self.config.sharpness * np.abs(self.success() - self.config.target)
+        logits = -self.config.sharpness * np.abs(self.score() - self.config.target)
         w = np.exp(logits - logits.max())
         return w / w.sum()
 
