@@ -15,7 +15,7 @@ its largest value over the cells; without it, p_c uses s_c itself). Why normalis
 the training policy is noisy, so even its easiest cells top out at s ~ 0.83 (101-106M steps:
 flat pitch bins 0.81-0.83, +40 deg 0.57, -40 deg 0.74); against an absolute target of 0.85 every
 cell lay below it and the softmax put the most weight on the *easiest* cells (pitch +40 deg
-drew 1.8 % of the stones, the near-flat bins ~12 % each), the opposite of a frontier. Relative
+drew ~2 % of the stones, the near-flat bins ~12 % each), the opposite of a frontier. Relative
 to the best cell, 0.85 falls on the cells the policy reaches ~15 % less often than its best:
 the big steps up and down. Why not the critic: a counterfactual stone
 after next needs the root-frame observation rebuilt per cell for every probed state, and
