@@ -300,8 +300,6 @@ def test_ship_run_makes_a_smaller_expert_dir_that_acts_like_the_checkpoint(tmp_p
 def test_training_log_reads_as_one_history_and_plots(tmp_path):
     import json
 
-    import pytest
-
     from chunkrl.cli import main
     from chunkrl.evaluation.plots import curriculum_levels, plot_training, read_train_log
 

@@ -23,9 +23,8 @@ replayed on one core, trainer paused); the same bodies touched, so the same phys
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
