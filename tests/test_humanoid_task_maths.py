@@ -63,7 +63,7 @@ def reward_reference(task, st, ph, actions):
     nxt = lambda k: np.minimum(k + 1, N_STONES - 1)
     dist = np.hypot(*(st["top"][rows, nxt(tgt), :2] - ph["root"][:, :2]).T)
     terms = {"progress": (st["prev_dist"] - dist) / T.DT}
-    qdot = ph["qvel"][:, task.vadr]
+    qdot = ph["qvel"][:, task.model.jnt_dofadr[task.model.actuator_trnid[:, 0]]]  # the joint each actuator drives
     terms["energy"] = -(T.ENERGY_VEL_COEF * np.abs(actions * 0.1 * qdot).mean(axis=1)
                         + T.ENERGY_ACT_COEF * (actions ** 2).mean(axis=1))
     centre = st["top"][rows, tgt, :2]

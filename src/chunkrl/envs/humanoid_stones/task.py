@@ -109,7 +109,7 @@ def _observe(rows, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, tilt,
 
 
 @njit(cache=True)
-def _reward(actions, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, cell, target, contact_run,
+def _reward(actions, act_dof, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, cell, target, contact_run,
             bonus_paid, prev_dist, since_progress, steps, stall_steps, cell_reached, cell_failed,
             reward, terms, fell, truncated):
     """Every row's reward terms (allsteps.md "Reward and termination", TERMS order) into ``terms``
@@ -123,11 +123,16 @@ def _reward(actions, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, cel
         nxt = min(k + 1, N_STONES - 1)
         dist = math.hypot(top[i, nxt, 0] - rx, top[i, nxt, 1] - ry)
         progress = (prev_dist[i] - dist) / DT
+        # energy: each actuator's action times the velocity of the joint it drives (act_dof).
+        # Actuators are not in joint order; sessions 1-7 paired action u with hinge u's velocity
+        # (abdomen torques with right-arm speeds, ...), a reward that was not left-right symmetric
+        # (found by tests/test_humanoid_mirror.py).
         work = effort = 0.0
-        for j in range(nh):
-            work += abs(actions[i, j] * 0.1 * state[i, qv0 + vadr[j]])
-            effort += actions[i, j] ** 2
-        energy = -(ENERGY_VEL_COEF * work / nh + ENERGY_ACT_COEF * effort / nh)
+        nu = len(act_dof)
+        for u in range(nu):
+            work += abs(actions[i, u] * 0.1 * state[i, qv0 + act_dof[u]])
+            effort += actions[i, u] ** 2
+        energy = -(ENERGY_VEL_COEF * work / nu + ENERGY_ACT_COEF * effort / nu)
         # step bonus once, on first contact with the target stone
         cx, cy = top[i, k, 0], top[i, k, 1]
         fd = min(math.hypot(sens[i, _RIGHT] - cx, sens[i, _RIGHT + 1] - cy),
@@ -209,6 +214,8 @@ class StonesTask:
         self.since_progress = np.zeros(n, np.int64)
         hinges = [j for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
         self.qadr, self.vadr = m.jnt_qposadr[hinges], m.jnt_dofadr[hinges]
+        self.act_dof = m.jnt_dofadr[m.actuator_trnid[:, 0]]
+        """(nu,) velocity address of the joint each actuator drives (actuator order is not joint order)."""
         self.lo, self.hi = m.jnt_range[hinges, 0], m.jnt_range[hinges, 1]
         body = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
         self.root = body("chest")
@@ -315,7 +322,8 @@ class StonesTask:
         reward, terms = np.empty(n), np.empty((n, len(TERMS)))
         fell, truncated = np.empty(n, bool), np.empty(n, bool)
         stall = -1 if self.stall_steps is None else int(self.stall_steps)
-        _reward(np.ascontiguousarray(actions, np.float64), *self._kernel_args(physics), self.top, self.cell,
+        _reward(np.ascontiguousarray(actions, np.float64), self.act_dof, *self._kernel_args(physics), self.top,
+                self.cell,
                 self.target, self.contact_run, self.bonus_paid, self.prev_dist, self.since_progress, self.steps,
                 stall, self.cell_reached, self.cell_failed, reward, terms, fell, truncated)
         return reward, terms, fell, truncated
