@@ -104,8 +104,14 @@ def main():
     assert mujoco.mj_stateSize(bare, FULLPHYSICS) == nstate and bare.nsensordata == 0
     policy = None
     if args.policy:
+        import torch
         from stable_baselines3 import PPO
 
+        # One torch thread, as the trainer collects (experts/ppo.py): with torch's default of one
+        # thread per core, its OpenMP worker keeps spinning on the second core after each
+        # predict and slows the env's next physics step (measured, 100 envs: ratio 0.63-0.64
+        # against 0.79-0.81 with one thread; the raw replays run no policy in between).
+        torch.set_num_threads(1)
         policy = PPO.load(args.policy, device="cpu")
     raws = {"rollout": RawRollout(bare, n, args.threads, ph.chunk, nstate),
             "mj_step": RawMjStep(bare, n, args.threads),

@@ -82,6 +82,9 @@ class PPOExpertConfig:
     fraction 0.31 -> 0.49: the policy moves mostly in epoch 1, and epochs 2-10 cost 60 % of the
     wall time."""
     ent_coef: float = 0.0
+    mirror_coef: float = 0.0
+    """Weight of the mirror-symmetry loss on the mean action (experts/mirror_ppo.py; Yu et al.
+    2018 used 4); 0: SB3's PPO. Needs the task's mirror maps (envs/mirror.py)."""
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
     use_sde: bool = False
@@ -126,6 +129,10 @@ class PPOExpertConfig:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
         if not self.ent_coef >= 0:
             raise ValueError(f"ent_coef must be >= 0, got {self.ent_coef}")
+        if not self.mirror_coef >= 0:
+            raise ValueError(f"mirror_coef must be >= 0, got {self.mirror_coef}")
+        if self.mirror_coef > 0 and self.task not in ("humanoid", "pendulum"):
+            raise ValueError(f"mirror_coef needs a task with mirror maps (humanoid, pendulum), not {self.task!r}")
         self.sampling_config()  # validates the adaptive settings
 
     def sampling_config(self):
@@ -511,7 +518,7 @@ def _segments_wall(log: list[dict]) -> float:
 
 
 RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_levels", "adaptive_sampling",
-                    "adaptive_normalise", "ent_coef")
+                    "adaptive_normalise", "ent_coef", "mirror_coef")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 
@@ -527,6 +534,8 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
         raise TypeError(f"train_expert cannot override {sorted(unknown)}")
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import configure
+
+    from chunkrl.experts.mirror_ppo import MirrorPPO
 
     out = Path(out)
     given = {k: v for k, v in {"total_timesteps": total_timesteps, **overrides}.items() if v is not None}
@@ -559,9 +568,10 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
             venv = VecNormalize.load(str(norm_path), venv)  # the return statistics go on
         else:
             venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=cfg.gamma)
+    algo = MirrorPPO if cfg.mirror_coef > 0 else PPO  # one checkpoint format: either loads the other's
     if resuming and ckpt.is_file():
         try:
-            model = PPO.load(ckpt, env=venv, device="cpu")
+            model = algo.load(ckpt, env=venv, device="cpu")
         except Exception as exc:
             raise ChunkRLError(f"cannot resume from {ckpt}: {exc.__class__.__name__}") from None
     else:
@@ -572,7 +582,7 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
             policy = "MlpPolicy"
         else:
             from chunkrl.experts.allsteps_policy import AllstepsPolicy as policy
-        model = PPO(policy, venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
+        model = algo(policy, venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
                     n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
                     learning_rate=_lr(cfg), clip_range=cfg.clip_range, target_kl=cfg.target_kl,
                     ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm,
@@ -591,6 +601,10 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
         model.policy.mlp_extractor.bf16 = cfg.bf16_trunks  # run-time, not in the checkpoint
     # The run's config wins over the values saved in the checkpoint (a resumed run may change them).
     model.target_kl, model.ent_coef = cfg.target_kl, cfg.ent_coef
+    if cfg.mirror_coef > 0:
+        from chunkrl.envs.mirror import task_mirror
+
+        model.mirror, model.mirror_coef = task_mirror(cfg.task), cfg.mirror_coef
     if cfg.fused_adam:  # run-time too: SB3 rebuilds the optimizer from its saved kwargs on load
         for group in model.policy.optimizer.param_groups:
             group["fused"], group["foreach"] = True, False

@@ -21,12 +21,11 @@ trajectories.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import mujoco
 import numpy as np
 
 from chunkrl.envs.humanoid_stones.task import OBS_DIM, OBS_ROBOT, OBS_TARGETS
+from chunkrl.envs.mirror import Mirror
 
 NEGATED_JOINTS = ("abdomen_x", "abdomen_z")  # rotations about x or z of the trunk: roll and yaw
 
@@ -37,32 +36,6 @@ def partner(name: str) -> str:
         if name.startswith(a):
             return b + name[len(a):]
     return name
-
-
-@dataclass(frozen=True)
-class Mirror:
-    """``x'[..., i] = sign[i] * x[..., perm[i]]`` for observations and for actions (an involution)."""
-
-    obs_perm: np.ndarray
-    obs_sign: np.ndarray
-    act_perm: np.ndarray
-    act_sign: np.ndarray
-
-    def obs(self, x):
-        """Mirrored observations (..., OBS_DIM): numpy arrays or torch tensors."""
-        return x[..., self.obs_perm] * _like(self.obs_sign, x)
-
-    def act(self, a):
-        """Mirrored actions (..., nu): numpy arrays or torch tensors."""
-        return a[..., self.act_perm] * _like(self.act_sign, a)
-
-
-def _like(sign: np.ndarray, x):
-    if isinstance(x, np.ndarray):
-        return sign.astype(x.dtype)
-    import torch
-
-    return torch.as_tensor(sign, dtype=x.dtype, device=x.device)
 
 
 def _joint_map(model: mujoco.MjModel, joints: list[int]) -> tuple[np.ndarray, np.ndarray]:
