@@ -170,16 +170,18 @@ def test_stepping_onto_the_target_pays_the_bonus_once_and_advances():
     top = env.stone_tops[1]
     env.data.qpos[0:2], env.data.qpos[2] = top[:2], 1.33 + top[2]  # drop the body onto stone 1
     mujoco.mj_forward(env.model, env.data)
-    bonuses, reached = [], 0
+    bonuses, reached, arrivals = [], 0, []
     for _ in range(40):
         _, r, term, trunc, info = env.step(np.zeros(21))
         bonuses.append(info["reward_terms"]["step_bonus"])
         reached = info["stones_reached"]
+        arrivals += [info["arrived_with"]] if "arrived_with" in info else []
         if term:
             break
     paid = [b for b in bonuses if b > 0]
     assert len(paid) == 1 and 0 < paid[0] <= 50.0  # 50 exp(-d / 0.25), once
     assert reached == 1 and env.target == 2
+    assert arrivals == ["both"]  # dropped level, both feet land on the stone at once
 
 
 def test_offscreen_render():
@@ -384,6 +386,15 @@ def test_vec_env_moves_the_stone_slots_like_the_single_env():
         m = t.stone_mocap[i % 8]
         np.testing.assert_array_equal(ph.control[:, :, nu + 3 * m:nu + 3 * m + 3], np.repeat(t.stone_pos[:, i, None], 4, 1))
     assert len(a) > 10
+
+
+def test_arrivals_by_foot_sum_over_episodes():
+    from chunkrl.evaluation.evaluate import EpisodeLog, EvalResult
+
+    logs = [EpisodeLog(1.0, 10, 10, 0, True, 3, (0.0, 0.0, 0.1), (2, 1, 0)),
+            EpisodeLog(2.0, 10, 10, 0, False, 5, (0.0,) * 5, (3, 1, 1))]
+    assert EvalResult(logs, 60.0).summary()["arrivals_by_foot"] == {"right": 5, "left": 2, "both": 1}
+    assert "arrivals_by_foot" not in EvalResult([EpisodeLog(1.0, 10, 10, 0, True)], 60.0).summary()
 
 
 def test_failures_by_step_type_count_the_stone_each_episode_went_for():

@@ -26,6 +26,8 @@ class EpisodeLog:
     stone_dz: tuple[float, ...] | None = None
     """Humanoid: height change (m) onto each stone the episode went for; the last was not
     reached (it failed there if ``terminated``)."""
+    arrivals: tuple[int, int, int] | None = None
+    """Humanoid: stones arrived at with the right foot, the left foot, both feet on the stone."""
 
 STEP_CLASS_DZ = 0.05  # m: a step up / down is a height change of more than this
 
@@ -84,6 +86,9 @@ class EvalResult:
             out["fall_rate"] = out["terminations"] / len(self.episodes)
         if any(e.stone_dz is not None for e in self.episodes):
             out["failures_by_step"] = failures_by_step(self.episodes)
+        arrivals = [e.arrivals for e in self.episodes if e.arrivals is not None]
+        if arrivals:  # a gait that always leads with one foot shows here (session 8: right 283 of 284)
+            out["arrivals_by_foot"] = dict(zip(("right", "left", "both"), np.sum(arrivals, axis=0).tolist()))
         if reference is not None:
             ref, exp = reference["reference"]["mean"], reference["expert"]["mean"]
             out["normalized_mean"] = normalise(s.mean, ref, exp)
@@ -107,6 +112,7 @@ def run_episodes(env: gym.Env, executor: Executor, episodes: int, seed: int,
         executor.reset()
         q0, c0 = executor.stats.queries, executor.stats.chunk_actions
         ret, n = 0.0, 0
+        feet = {"right": 0, "left": 0, "both": 0}
         while True:
             a = executor.act(obs)
             obs, r, term, trunc, info = env.step(a)
@@ -114,11 +120,14 @@ def run_episodes(env: gym.Env, executor: Executor, episodes: int, seed: int,
                 on_step(i, obs, float(r), info)
             ret += float(r)
             n += 1
+            if info.get("arrived_with") in feet:
+                feet[info["arrived_with"]] += 1
             if term or trunc:
                 break
         logs.append(EpisodeLog(ret, n, executor.stats.queries - q0, executor.stats.chunk_actions - c0, bool(term),
                                info.get("stones_reached"),
-                               tuple(info["stone_dz"]) if "stone_dz" in info else None))
+                               tuple(info["stone_dz"]) if "stone_dz" in info else None,
+                               tuple(feet.values()) if "stones_reached" in info else None))
     return EvalResult(logs, env_control_hz(env))
 
 

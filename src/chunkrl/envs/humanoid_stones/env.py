@@ -129,6 +129,7 @@ class HumanoidStonesEnv(gym.Env):
         if not np.all(np.isfinite(a)):
             raise ValueError("humanoid got a non-finite action")
         self.physics.load(0, self.data, warmstart=False)  # picks up edits of self.data since the last step
+        target = self.target
         self.physics.step(a[None], data=self.data)
         self.task.steps[0] += 1
         obs, reward, terms, fell, truncated, finite = step_outputs(self.task, self.physics, a[None], self.data)
@@ -136,6 +137,9 @@ class HumanoidStonesEnv(gym.Env):
                 "fell": bool(fell[0]), "curriculum_level": self.curriculum_level}
         if not finite[0]:
             info["nonfinite"] = True
+        if self.target != target:  # arrived: which foot is on the stone (gait symmetry, evaluate's arrivals_by_foot)
+            on = self.physics.sensordata[0, self.task.contacts].reshape(2, self.task.n_slots)[:, target % self.task.n_slots]
+            info["arrived_with"] = ("none", "left", "right", "both")[2 * int(on[0] > 0) + int(on[1] > 0)]
         if fell[0] or truncated[0]:
             # Height change onto each stone the episode went for (stones 1 .. target; the last
             # is the one it was on its way to when it ended): for failure counts by step type.
