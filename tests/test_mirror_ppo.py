@@ -59,7 +59,7 @@ def test_train_expert_with_a_mirror_weight_resumes_and_loads_as_ppo(tmp_path):
 
     run = tmp_path / "run"
     cfg = replace(preset("pendulum"), hidden=(16, 16), total_timesteps=2048, n_steps=256, eval_episodes=1,
-                  mirror_coef=4.0)
+                  use_sde=False, mirror_coef=4.0)
     train_expert(cfg, run, progress=False)
     rows = [r for r in csv.DictReader(open(run / "sb3_log" / "segment-0" / "progress.csv")) if r.get("train/n_updates")]
     assert float(rows[0]["train/mirror_loss"]) > 0
@@ -69,8 +69,27 @@ def test_train_expert_with_a_mirror_weight_resumes_and_loads_as_ppo(tmp_path):
     obs = np.zeros((1, 3), np.float32)
     assert np.array_equal(PPO.load(run / "model.zip", device="cpu").predict(obs, deterministic=True)[0],
                           MirrorPPO.load(run / "model.zip", device="cpu").predict(obs, deterministic=True)[0])
+    with pytest.raises(ValueError, match="use_sde"):  # the loss is on a plain Gaussian's mean
+        replace(preset("pendulum"), mirror_coef=1.0)
     with pytest.raises(ValueError, match="mirror_coef"):  # PointMass has no mirror maps
         replace(preset("pointmass"), mirror_coef=1.0)
     with pytest.raises(ChunkRLError, match="mirror_coef"):  # as the CLI passes it: one line, no run dir
         train_expert(preset("pointmass"), tmp_path / "pm", progress=False, mirror_coef=1.0)
     assert not (tmp_path / "pm").exists()
+
+
+@pytest.mark.parametrize("actor", ["mlp", "allsteps"])
+def test_evaluate_with_mean_is_sb3s_evaluation_plus_the_mean(actor):
+    from chunkrl.experts.allsteps_policy import AllstepsPolicy
+
+    policy = "MlpPolicy" if actor == "mlp" else AllstepsPolicy
+    model = MirrorPPO(policy, gym.make("Pendulum-v1"), n_steps=64, batch_size=64, seed=0, device="cpu",
+                      policy_kwargs=dict(net_arch=dict(pi=[16, 16], vf=[16, 16])))
+    obs = torch.randn(32, 3)
+    actions = torch.rand(32, 1) * 4 - 2
+    v, lp, ent = model.policy.evaluate_actions(obs, actions)
+    v2, lp2, ent2, mu = model.evaluate_with_mean(obs, actions)
+    assert torch.equal(v, v2) and torch.equal(lp, lp2) and torch.equal(ent, ent2)
+    assert torch.equal(mu, model.mean_actions(obs))
+    model.mirror = task_mirror("pendulum")
+    assert torch.allclose(model.mirror_loss(obs, mu), model.mirror_loss(obs))

@@ -44,15 +44,36 @@ class MirrorPPO(PPO):
         features = self.policy.extract_features(obs, self.policy.pi_features_extractor)
         return self.policy.action_net(self.policy.mlp_extractor.forward_actor(features))
 
-    def mirror_loss(self, obs: torch.Tensor) -> torch.Tensor:
-        """E || mu(s) - M_a(mu(M_o(s))) ||^2 over the batch (sum over action dims)."""
-        both = self.mean_actions(torch.cat([obs, self.mirror.obs(obs)]))
-        mu, mu_mirrored = both[:len(obs)], both[len(obs):]
+    def mirror_loss(self, obs: torch.Tensor, mu: torch.Tensor | None = None) -> torch.Tensor:
+        """E || mu(s) - M_a(mu(M_o(s))) ||^2 over the batch (sum over action dims); ``mu``: the
+        mean actions at ``obs`` if already computed (the update has them from its forward pass)."""
+        if mu is None:
+            both = self.mean_actions(torch.cat([obs, self.mirror.obs(obs)]))
+            mu, mu_mirrored = both[:len(obs)], both[len(obs):]
+        else:
+            mu_mirrored = self.mean_actions(self.mirror.obs(obs))
         return ((mu - self.mirror.act(mu_mirrored)) ** 2).sum(dim=1).mean()
+
+    def evaluate_with_mean(self, obs: torch.Tensor, actions: torch.Tensor):
+        """``policy.evaluate_actions`` (values, log-probs, entropy) plus the mean actions, from one
+        forward pass: the mirror loss then costs one more actor pass (on the mirrored batch), not two.
+        Measured, humanoid, two trainers sharing the machine: 24.7 s per update with the mean
+        recomputed on both batches, against 10.6 s for plain PPO."""
+        p = self.policy
+        features = p.extract_features(obs)
+        if p.share_features_extractor:
+            latent_pi, latent_vf = p.mlp_extractor(features)
+        else:
+            latent_pi = p.mlp_extractor.forward_actor(features[0])
+            latent_vf = p.mlp_extractor.forward_critic(features[1])
+        dist = p._get_action_dist_from_latent(latent_pi)
+        return p.value_net(latent_vf), dist.log_prob(actions), dist.entropy(), dist.distribution.mean
 
     def train(self) -> None:
         if self.mirror_coef > 0 and self.mirror is None:
             raise RuntimeError("MirrorPPO.mirror_coef > 0 needs the task's mirror maps (set model.mirror)")
+        if self.mirror_coef > 0 and self.use_sde:
+            raise RuntimeError("MirrorPPO's mirror loss needs a plain Gaussian policy (use_sde=False)")
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         clip_range = self.clip_range(self._current_progress_remaining)
@@ -65,7 +86,10 @@ class MirrorPPO(PPO):
                 actions = batch.actions
                 if isinstance(self.action_space, spaces.Discrete):
                     actions = actions.long().flatten()
-                values, log_prob, entropy = self.policy.evaluate_actions(batch.observations, actions)
+                if self.mirror_coef > 0:
+                    values, log_prob, entropy, mu = self.evaluate_with_mean(batch.observations, actions)
+                else:  # SB3's own call: with no mirror term the update is SB3's, step for step
+                    values, log_prob, entropy = self.policy.evaluate_actions(batch.observations, actions)
                 values = values.flatten()
                 advantages = batch.advantages
                 if self.normalize_advantage and len(advantages) > 1:
@@ -84,7 +108,7 @@ class MirrorPPO(PPO):
                 logs["entropy_loss"].append(entropy_loss.item())
                 loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
                 if self.mirror_coef > 0:
-                    mirror_loss = self.mirror_loss(batch.observations)
+                    mirror_loss = self.mirror_loss(batch.observations, mu)
                     logs["mirror_loss"].append(mirror_loss.item())
                     loss = loss + self.mirror_coef * mirror_loss
                 with torch.no_grad():  # SB3's early stop on the approximate KL (k3 estimator)

@@ -133,6 +133,8 @@ class PPOExpertConfig:
             raise ValueError(f"mirror_coef must be >= 0, got {self.mirror_coef}")
         if self.mirror_coef > 0 and self.task not in ("humanoid", "pendulum"):
             raise ValueError(f"mirror_coef needs a task with mirror maps (humanoid, pendulum), not {self.task!r}")
+        if self.mirror_coef > 0 and self.use_sde:
+            raise ValueError("mirror_coef needs use_sde=False (the loss is on a plain Gaussian's mean)")
         self.sampling_config()  # validates the adaptive settings
 
     def sampling_config(self):
