@@ -57,8 +57,8 @@ class MirrorPPO(PPO):
     def evaluate_with_mean(self, obs: torch.Tensor, actions: torch.Tensor):
         """``policy.evaluate_actions`` (values, log-probs, entropy) plus the mean actions, from one
         forward pass: the mirror loss then costs one more actor pass (on the mirrored batch), not two.
-        Measured, humanoid, two trainers sharing the machine: 24.7 s per update with the mean
-        recomputed on both batches, against 10.6 s for plain PPO."""
+        Measured, humanoid (40k samples per update), two trainers sharing the machine: 24.7 s per
+        update with the mean recomputed on both batches, 12.7 s this way, plain PPO 8.1-10.6 s."""
         p = self.policy
         features = p.extract_features(obs)
         if p.share_features_extractor:
