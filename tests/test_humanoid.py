@@ -391,9 +391,14 @@ def test_vec_env_moves_the_stone_slots_like_the_single_env():
 def test_arrivals_by_foot_sum_over_episodes():
     from chunkrl.evaluation.evaluate import EpisodeLog, EvalResult
 
-    logs = [EpisodeLog(1.0, 10, 10, 0, True, 3, (0.0, 0.0, 0.1), (2, 1, 0)),
-            EpisodeLog(2.0, 10, 10, 0, False, 5, (0.0,) * 5, (3, 1, 1))]
-    assert EvalResult(logs, 60.0).summary()["arrivals_by_foot"] == {"right": 5, "left": 2, "both": 1}
+    from chunkrl.evaluation.evaluate import _alternation
+
+    assert _alternation(["right", "left", "right", "right", "both", "left"]) == (3, 2)
+    logs = [EpisodeLog(1.0, 10, 10, 0, True, 3, (0.0, 0.0, 0.1), (2, 1, 0), (2, 2)),
+            EpisodeLog(2.0, 10, 10, 0, False, 5, (0.0,) * 5, (3, 1, 1), (3, 0))]
+    s = EvalResult(logs, 60.0).summary()
+    assert s["arrivals_by_foot"] == {"right": 5, "left": 2, "both": 1}
+    assert s["foot_alternation"] == {"pairs": 5, "alternating": 2, "rate": 0.4}
     assert "arrivals_by_foot" not in EvalResult([EpisodeLog(1.0, 10, 10, 0, True)], 60.0).summary()
 
 

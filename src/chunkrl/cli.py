@@ -84,8 +84,11 @@ def cmd_evaluate(args) -> int:
               f"{summary['mean_length']:.0f} steps; failed / attempted stones by step (> 5 cm up, down, flat): {steps}")
         if "arrivals_by_foot" in summary:
             feet = summary["arrivals_by_foot"]
+            alt = summary["foot_alternation"]
+            rate = f" ({alt['rate']:.2f})" if alt["rate"] is not None else ""
             print(f"  stones arrived at with: the right foot {feet['right']}, the left foot {feet['left']}, "
-                  f"both feet {feet['both']}")
+                  f"both feet {feet['both']}; consecutive one-foot arrivals that changed foot: "
+                  f"{alt['alternating']} of {alt['pairs']}{rate}")
     return 0
 
 

@@ -28,6 +28,9 @@ class EpisodeLog:
     reached (it failed there if ``terminated``)."""
     arrivals: tuple[int, int, int] | None = None
     """Humanoid: stones arrived at with the right foot, the left foot, both feet on the stone."""
+    alternation: tuple[int, int] | None = None
+    """Humanoid: consecutive arrivals both with one foot, and how many of those changed foot
+    (a walk alternates; the gallop of sessions 1-8 landed the right foot first every time)."""
 
 STEP_CLASS_DZ = 0.05  # m: a step up / down is a height change of more than this
 
@@ -89,6 +92,9 @@ class EvalResult:
         arrivals = [e.arrivals for e in self.episodes if e.arrivals is not None]
         if arrivals:  # a gait that always leads with one foot shows here (session 8: right 283 of 284)
             out["arrivals_by_foot"] = dict(zip(("right", "left", "both"), np.sum(arrivals, axis=0).tolist()))
+            pairs, alternating = np.sum([e.alternation for e in self.episodes if e.alternation], axis=0).tolist()
+            out["foot_alternation"] = {"pairs": pairs, "alternating": alternating,
+                                       "rate": alternating / pairs if pairs else None}
         if reference is not None:
             ref, exp = reference["reference"]["mean"], reference["expert"]["mean"]
             out["normalized_mean"] = normalise(s.mean, ref, exp)
@@ -112,7 +118,7 @@ def run_episodes(env: gym.Env, executor: Executor, episodes: int, seed: int,
         executor.reset()
         q0, c0 = executor.stats.queries, executor.stats.chunk_actions
         ret, n = 0.0, 0
-        feet = {"right": 0, "left": 0, "both": 0}
+        feet, landed = {"right": 0, "left": 0, "both": 0}, []
         while True:
             a = executor.act(obs)
             obs, r, term, trunc, info = env.step(a)
@@ -122,13 +128,21 @@ def run_episodes(env: gym.Env, executor: Executor, episodes: int, seed: int,
             n += 1
             if info.get("arrived_with") in feet:
                 feet[info["arrived_with"]] += 1
+                landed.append(info["arrived_with"])
             if term or trunc:
                 break
         logs.append(EpisodeLog(ret, n, executor.stats.queries - q0, executor.stats.chunk_actions - c0, bool(term),
                                info.get("stones_reached"),
                                tuple(info["stone_dz"]) if "stone_dz" in info else None,
-                               tuple(feet.values()) if "stones_reached" in info else None))
+                               tuple(feet.values()) if "stones_reached" in info else None,
+                               _alternation(landed) if "stones_reached" in info else None))
     return EvalResult(logs, env_control_hz(env))
+
+
+def _alternation(landed: list[str]) -> tuple[int, int]:
+    """(consecutive arrivals both with a single foot, of those the ones that changed foot)."""
+    single = [(a, b) for a, b in zip(landed, landed[1:]) if a != "both" and b != "both"]
+    return len(single), sum(a != b for a, b in single)
 
 
 def random_executor(env: gym.Env, seed: int) -> Executor:
