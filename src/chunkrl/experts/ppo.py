@@ -585,11 +585,11 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
         else:
             from chunkrl.experts.allsteps_policy import AllstepsPolicy as policy
         model = algo(policy, venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
-                    n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
-                    learning_rate=_lr(cfg), clip_range=cfg.clip_range, target_kl=cfg.target_kl,
-                    ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm,
-                    use_sde=cfg.use_sde, sde_sample_freq=cfg.sde_sample_freq,
-                    policy_kwargs=policy_kwargs, seed=cfg.seed, device="cpu", verbose=0)
+                     n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
+                     learning_rate=_lr(cfg), clip_range=cfg.clip_range, target_kl=cfg.target_kl,
+                     ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm,
+                     use_sde=cfg.use_sde, sde_sample_freq=cfg.sde_sample_freq,
+                     policy_kwargs=policy_kwargs, seed=cfg.seed, device="cpu", verbose=0)
         # Start the action mean at the centre of the action box. For PointMass this is
         # a = 0.5 = g (hover): a policy starting at a ~ 0 falls within ~15 steps and PPO
         # stayed in that local optimum (ep_len 13 after 150k steps in our first run).
