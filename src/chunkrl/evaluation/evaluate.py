@@ -32,6 +32,7 @@ class EpisodeLog:
     """Humanoid: consecutive arrivals both with one foot, and how many of those changed foot
     (a walk alternates; the gallop of sessions 1-8 landed the right foot first every time)."""
 
+FEET = ("right", "left", "both")  # EpisodeLog.arrivals order; the humanoid env's info["arrived_with"]
 STEP_CLASS_DZ = 0.05  # m: a step up / down is a height change of more than this
 
 
@@ -91,7 +92,7 @@ class EvalResult:
             out["failures_by_step"] = failures_by_step(self.episodes)
         arrivals = [e.arrivals for e in self.episodes if e.arrivals is not None]
         if arrivals:  # a gait that always leads with one foot shows here (session 8: right 283 of 284)
-            out["arrivals_by_foot"] = dict(zip(("right", "left", "both"), np.sum(arrivals, axis=0).tolist()))
+            out["arrivals_by_foot"] = dict(zip(FEET, np.sum(arrivals, axis=0).tolist()))
             pairs, alternating = np.sum([e.alternation for e in self.episodes if e.alternation], axis=0).tolist()
             out["foot_alternation"] = {"pairs": pairs, "alternating": alternating,
                                        "rate": alternating / pairs if pairs else None}
@@ -118,7 +119,7 @@ def run_episodes(env: gym.Env, executor: Executor, episodes: int, seed: int,
         executor.reset()
         q0, c0 = executor.stats.queries, executor.stats.chunk_actions
         ret, n = 0.0, 0
-        feet, landed = {"right": 0, "left": 0, "both": 0}, []
+        landed = []  # the foot (or "both") on each stone arrived at, in order
         while True:
             a = executor.act(obs)
             obs, r, term, trunc, info = env.step(a)
@@ -126,15 +127,14 @@ def run_episodes(env: gym.Env, executor: Executor, episodes: int, seed: int,
                 on_step(i, obs, float(r), info)
             ret += float(r)
             n += 1
-            if info.get("arrived_with") in feet:
-                feet[info["arrived_with"]] += 1
+            if info.get("arrived_with") in FEET:
                 landed.append(info["arrived_with"])
             if term or trunc:
                 break
         logs.append(EpisodeLog(ret, n, executor.stats.queries - q0, executor.stats.chunk_actions - c0, bool(term),
                                info.get("stones_reached"),
                                tuple(info["stone_dz"]) if "stone_dz" in info else None,
-                               tuple(feet.values()) if "stones_reached" in info else None,
+                               tuple(landed.count(f) for f in FEET) if "stones_reached" in info else None,
                                _alternation(landed) if "stones_reached" in info else None))
     return EvalResult(logs, env_control_hz(env))
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from chunkrl.envs.humanoid_stones.physics import hinge_joints
 from chunkrl.envs.humanoid_stones.task import OBS_DIM, OBS_ROBOT, OBS_TARGETS
 from chunkrl.envs.mirror import Mirror
 
@@ -60,7 +61,7 @@ def _joint_map(model: mujoco.MjModel, joints: list[int]) -> tuple[np.ndarray, np
 
 def humanoid_mirror(model: mujoco.MjModel) -> Mirror:
     """The mirror maps of the stepping-stone task's observation and action for ``model``."""
-    hinges = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
+    hinges = hinge_joints(model)
     jperm, jsign = _joint_map(model, hinges)
     nh = len(hinges)
     perm, sign = np.arange(OBS_DIM), np.ones(OBS_DIM)
@@ -88,7 +89,7 @@ def mirror_qpos_qvel(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray) 
     """
     if model.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE:
         raise ValueError("expects the free root joint first")
-    hinges = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
+    hinges = hinge_joints(model)
     perm, sign = _joint_map(model, hinges)
     qadr, vadr = model.jnt_qposadr[hinges], model.jnt_dofadr[hinges]
     q, v = np.array(qpos, float), np.array(qvel, float)

@@ -37,6 +37,11 @@ CONTROL = int(mujoco.mjtState.mjSTATE_CTRL.value | mujoco.mjtState.mjSTATE_MOCAP
               | mujoco.mjtState.mjSTATE_MOCAP_QUAT.value)
 
 
+def hinge_joints(model: mujoco.MjModel) -> list[int]:
+    """The hinge joints' ids in model order: the layout of the observation's joint blocks."""
+    return [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
+
+
 def sensor_contacts(n_slots: int) -> slice:
     """Where the (foot, stone slot) contact counts lie in sensordata, foot-major (2 x n_slots)."""
     return slice(SENSOR_CONTACTS_START, SENSOR_CONTACTS_START + 2 * n_slots)

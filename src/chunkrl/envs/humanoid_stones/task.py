@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 from chunkrl.envs.humanoid_stones.physics import (SENSOR_FEET_POS, SENSOR_ROOT_POS, SENSOR_ROOT_QUAT, BatchPhysics,
-                                                  sensor_contacts)
+                                                  hinge_joints, sensor_contacts)
 from chunkrl.envs.humanoid_stones.stones import BEHIND, GRID, N_STONES, PARKED, make_layout, stone_poses
 
 CONTROL_HZ = 60.0
@@ -212,7 +212,7 @@ class StonesTask:
         # standing on stone 0 (2 x 1000 tall bonus), see ppo.py's curriculum_min_stones.
         self.stall_steps = stall_steps
         self.since_progress = np.zeros(n, np.int64)
-        hinges = [j for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
+        hinges = hinge_joints(m)
         self.qadr, self.vadr = m.jnt_qposadr[hinges], m.jnt_dofadr[hinges]
         self.act_dof = m.jnt_dofadr[m.actuator_trnid[:, 0]]
         """(nu,) velocity address of the joint each actuator drives (actuator order is not joint order)."""
@@ -323,8 +323,7 @@ class StonesTask:
         fell, truncated = np.empty(n, bool), np.empty(n, bool)
         stall = -1 if self.stall_steps is None else int(self.stall_steps)
         _reward(np.ascontiguousarray(actions, np.float64), self.act_dof, *self._kernel_args(physics), self.top,
-                self.cell,
-                self.target, self.contact_run, self.bonus_paid, self.prev_dist, self.since_progress, self.steps,
+                self.cell, self.target, self.contact_run, self.bonus_paid, self.prev_dist, self.since_progress, self.steps,
                 stall, self.cell_reached, self.cell_failed, reward, terms, fell, truncated)
         return reward, terms, fell, truncated
 
