@@ -321,6 +321,32 @@ def test_training_log_reads_as_one_history_and_plots(tmp_path):
     assert main(["plot", "--training", str(tmp_path), "--out", str(tmp_path / "x.png")]) == 2  # not a run
 
 
+def test_runs_compare_with_their_gait(tmp_path):
+    import json
+
+    from chunkrl.cli import main
+    from chunkrl.evaluation.plots import gait_points, plot_runs
+
+    rec = lambda t, r: json.dumps({"timesteps": t, "ep_rew_mean": r, "ep_len_mean": 10.0, "stones_mean": r / 10})
+    runs = []
+    for name, feet in (("gallop", {"right": 9, "left": 0, "both": 1}), ("walk", {"right": 5, "left": 4, "both": 0})):
+        run = tmp_path / name
+        run.mkdir()
+        (run / "train_log.jsonl").write_text("\n".join(rec(t, t / 10) for t in (100, 200, 300)) + "\n")
+        alt = {"pairs": 8, "alternating": 0 if name == "gallop" else 7, "rate": None}
+        ev = [{"level": 0, "mean": 1.0, "stderr": 0.1, "arrivals_by_foot": feet, "foot_alternation": alt},
+              {"level": 5, "mean": 1.0, "stderr": 0.1}]  # an evaluation from before the foot counts
+        (run / "eval_log.jsonl").write_text(json.dumps({"timesteps": 200, "evals": ev}) + "\n")
+        runs.append(run)
+    assert gait_points(runs[1]) == [(200, 0, {"right": 5, "left": 4, "both": 0, "pairs": 8, "alternating": 7})]
+    assert gait_points(runs[0])[0][2]["alternating"] == 0
+    assert plot_runs(runs, tmp_path / "runs.png").stat().st_size > 10_000
+    assert main(["plot", "--training", *map(str, runs), "--out", str(tmp_path / "cli.png")]) == 0
+    assert (tmp_path / "cli.png").stat().st_size > 10_000
+    assert main(["plot", "--training", str(runs[0]), str(tmp_path), "--out", str(tmp_path / "x.png")]) == 2  # not a run
+    assert not (tmp_path / "x.png").exists()
+
+
 def test_target_kl_stops_an_updates_epochs_early(tmp_path):
     import csv
     from dataclasses import replace

@@ -178,13 +178,16 @@ def cmd_grid(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from chunkrl.evaluation.plots import plot_rate_tradeoff, plot_stone_cells, plot_sweep, plot_training
+    from chunkrl.evaluation.plots import plot_rate_tradeoff, plot_runs, plot_stone_cells, plot_sweep, plot_training
 
     if args.training:
         if args.out is None:
             raise ChunkRLError("--training needs --out FILE.png")
-        print(plot_training(Path(args.training), Path(args.out)))
-        cells = plot_stone_cells(Path(args.training), Path(args.out).with_name(Path(args.out).stem + "-cells.png"))
+        if len(args.training) > 1:  # several runs: side by side at equal steps
+            print(plot_runs([Path(r) for r in args.training], Path(args.out)))
+            return 0
+        print(plot_training(Path(args.training[0]), Path(args.out)))
+        cells = plot_stone_cells(Path(args.training[0]), Path(args.out).with_name(Path(args.out).stem + "-cells.png"))
         if cells is not None:
             print(cells)
         return 0
@@ -516,7 +519,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--sweep", help="sweep directory (its figures; with --tradeoff: the fixed-chunk points)")
     pl.add_argument("--tradeoff", nargs="+", metavar="RHO_DIR",
                     help="rho-sweep dirs: draw normalised return against control rate into --out")
-    pl.add_argument("--training", metavar="RUN_DIR", help="a train-expert run: its learning curves into --out")
+    pl.add_argument("--training", metavar="RUN_DIR", nargs="+",
+                    help="a train-expert run: its learning curves into --out; several runs: compared at equal steps")
     pl.add_argument("--out", help="PNG path for --tradeoff or --training")
     pl.set_defaults(func=cmd_plot)
     return p

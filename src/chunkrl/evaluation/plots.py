@@ -327,6 +327,77 @@ def plot_training(run: Path, out: Path) -> Path:
     return _save(fig, out)
 
 
+def gait_points(run: Path) -> list[tuple[int, int | None, dict]]:
+    """(timesteps, level, counts) of each progress evaluation in ``eval_log.jsonl`` that counted
+    feet (session 8 on); counts: ``right``, ``left``, ``both`` arrivals and the consecutive
+    one-foot ``pairs`` and how many of them ``alternating``."""
+    path = Path(run) / "eval_log.jsonl"
+    points = []
+    for line in (path.read_text().splitlines() if path.is_file() else []):
+        if not line.strip():
+            continue
+        rec = json.loads(line)
+        for e in rec["evals"]:
+            feet = e.get("arrivals_by_foot")
+            if feet is None:
+                continue
+            alt = e.get("foot_alternation") or {}
+            points.append((rec["timesteps"], e.get("level"), {**feet, "pairs": alt.get("pairs", 0),
+                                                              "alternating": alt.get("alternating", 0)}))
+    return points
+
+
+def plot_runs(runs: list[Path], out: Path) -> Path:
+    """Several train-expert runs side by side at equal environment steps: training return,
+    stones per training episode (and curriculum level), and the gait of their progress
+    evaluations -- the share of one-foot arrivals made with the right foot (0.5: both feet
+    alike; the session-1..8 run lands the right foot on ~every stone) and the share of
+    consecutive one-foot arrivals that change foot (1: a walk)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from chunkrl.errors import ChunkRLError
+
+    runs = [Path(r) for r in runs]
+    for run in runs:
+        if not (run / "train_log.jsonl").is_file():
+            raise ChunkRLError(f"{run} holds no train_log.jsonl (not a train-expert run)")
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8.5), sharex=True)
+    for k, run in enumerate(runs):
+        color = f"C{k}"
+        every = read_train_log(run)
+        pairs = [(r["timesteps"] / 1e6, r, lv) for r, lv in zip(every, curriculum_levels(every))
+                 if r.get("ep_rew_mean") is not None]
+        if not pairs:
+            raise ChunkRLError(f"{run}/train_log.jsonl has no finished episodes yet")
+        steps = [s for s, _, _ in pairs]
+        axes[0].plot(steps, [r["ep_rew_mean"] for _, r, _ in pairs], lw=0.8, color=color, label=run.name)
+        st = [(s, r["stones_mean"]) for s, r, _ in pairs if "stones_mean" in r]
+        if st:
+            axes[1].plot(*zip(*st), lw=0.8, color=color, label=f"{run.name}: stones")
+        axes[1].step(steps, [lv for _, _, lv in pairs], where="post", lw=0.8, ls="--", color=color,
+                     label=f"{run.name}: level")
+        gait = gait_points(run)
+        one_foot = [(t / 1e6, c["right"] / (c["right"] + c["left"])) for t, _, c in gait if c["right"] + c["left"]]
+        alternating = [(t / 1e6, c["alternating"] / c["pairs"]) for t, _, c in gait if c["pairs"]]
+        if one_foot:
+            axes[2].plot(*zip(*one_foot), "o", ms=3, color=color, label=f"{run.name}: right-foot share")
+        if alternating:
+            axes[2].plot(*zip(*alternating), "x", ms=4, color=color, label=f"{run.name}: alternation")
+    axes[0].set_ylabel("training return (mean of last 100)")
+    axes[1].set_ylabel("stones per episode / level")
+    axes[2].set_ylabel("progress evaluations' gait")
+    axes[2].set_ylim(-0.05, 1.05)
+    axes[2].set_xlabel("environment steps (millions)")
+    for ax, loc in zip(axes, ("upper left", "upper left", "best")):
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc=loc, fontsize=7)
+    axes[0].set_title("runs at equal steps (gait: deterministic progress evaluations, all levels)", fontsize=10)
+    return _save(fig, Path(out))
+
+
 def plot_stone_cells(run: Path, out: Path) -> Path | None:
     """Adaptive stone sampling's state (curriculum.json "adaptive"): the smoothed success rate
     per (yaw, pitch) cell and the sampling probabilities drawn from it. None without it."""
