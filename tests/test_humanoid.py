@@ -411,6 +411,13 @@ def test_failures_by_step_type_count_the_stone_each_episode_went_for():
     assert f["up"] == {"attempts": 2, "failures": 0, "rate": 0.0}
     assert f["down"] == {"attempts": 1, "failures": 1, "rate": 1.0}
     assert f["flat"] == {"attempts": 2, "failures": 1, "rate": 0.5}
+    from chunkrl.evaluation.evaluate import EvalResult, failures_by_side
+    sided = [EpisodeLog(1.0, 10, 10, 0, True, 2, (0.0,) * 3, stone_dy=(-0.2, 0.25, 0.3)),  # fell going left
+             EpisodeLog(1.0, 1000, 1000, 0, False, 1, (0.0,) * 2, stone_dy=(-0.2, 0.2))]  # out of time going left
+    assert failures_by_side(sided) == {"left": {"attempts": 2, "failures": 1, "rate": 0.5},
+                                       "right": {"attempts": 2, "failures": 0, "rate": 0.0}}
+    assert "failures_by_side" in EvalResult(sided, 60.0).summary()
+    assert "failures_by_side" not in EvalResult(logs, 60.0).summary()
     # the env reports the height change onto each stone it went for at the episode's end
     env = HumanoidStonesEnv(curriculum_level=5)
     env.reset(seed=3)
@@ -420,6 +427,7 @@ def test_failures_by_step_type_count_the_stone_each_episode_went_for():
             break
         assert "stone_dz" not in info
     assert term and info["stone_dz"] == [env.stone_tops[1, 2] - env.stone_tops[0, 2]]
+    assert info["stone_dy"] == [env.stone_tops[1, 1] - env.stone_tops[0, 1]] and info["stone_dy"][0] < 0  # zig-zag: right first
 
 
 def test_layouts_from_a_cell_distribution_and_bad_distributions():

@@ -82,6 +82,9 @@ def cmd_evaluate(args) -> int:
         steps = "; ".join(f"{k} {v['failures']}/{v['attempts']}" for k, v in summary.get("failures_by_step", {}).items())
         print(f"  fall rate {summary['fall_rate']:.2f}, {summary['mean_stones_reached']:.2f} stones per episode, "
               f"{summary['mean_length']:.0f} steps; failed / attempted stones by step (> 5 cm up, down, flat): {steps}")
+        if "failures_by_side" in summary:
+            sides = "; ".join(f"{k} {v['failures']}/{v['attempts']}" for k, v in summary["failures_by_side"].items())
+            print(f"  failed / attempted stones by the side of the zig-zag: {sides}")
         if "arrivals_by_foot" in summary:
             feet = summary["arrivals_by_foot"]
             alt = summary["foot_alternation"]

@@ -31,29 +31,48 @@ class EpisodeLog:
     alternation: tuple[int, int] | None = None
     """Humanoid: consecutive arrivals both with one foot, and how many of those changed foot
     (a walk alternates; the gallop of sessions 1-8 landed the right foot first every time)."""
+    stone_dy: tuple[float, ...] | None = None
+    """Humanoid: lateral offset (m, world y; > 0: to the left) of each stone the episode went for
+    from the stone before it, as ``stone_dz``: the zig-zag's side."""
 
 FEET = ("right", "left", "both")  # EpisodeLog.arrivals order; the humanoid env's info["arrived_with"]
 STEP_CLASS_DZ = 0.05  # m: a step up / down is a height change of more than this
 
 
-def failures_by_step(episodes: list[EpisodeLog]) -> dict:
-    """Per step type (up / down > 5 cm, flat otherwise): stones attempted, failed (the episode
-    ended in a fall on its way there) and the failure rate. An episode that ran out of time
-    did not fail its last stone, nor did it finish attempting it, so that stone is not counted."""
-    out = {k: {"attempts": 0, "failures": 0} for k in ("up", "down", "flat")}
+def _failures_by(episodes: list[EpisodeLog], deltas: Callable[[EpisodeLog], tuple | None],
+                 classify: Callable[[np.ndarray], np.ndarray], kinds: tuple[str, ...]) -> dict:
+    """Per kind of stone: stones attempted, failed (the episode ended in a fall on its way
+    there) and the failure rate. An episode that ran out of time did not fail its last stone,
+    nor did it finish attempting it, so that stone is not counted."""
+    out = {k: {"attempts": 0, "failures": 0} for k in kinds}
     for e in episodes:
-        if e.stone_dz is None or not e.stone_dz:
+        d = deltas(e)
+        if not d:
             continue
-        dz = np.asarray(e.stone_dz)
-        kinds = np.where(dz > STEP_CLASS_DZ, "up", np.where(dz < -STEP_CLASS_DZ, "down", "flat"))
-        done = kinds if e.terminated else kinds[:-1]
+        kind = classify(np.asarray(d))
+        done = kind if e.terminated else kind[:-1]
         for k in done:
             out[str(k)]["attempts"] += 1
         if e.terminated:
-            out[str(kinds[-1])]["failures"] += 1
+            out[str(kind[-1])]["failures"] += 1
     for v in out.values():
         v["rate"] = v["failures"] / v["attempts"] if v["attempts"] else None
     return out
+
+
+def failures_by_step(episodes: list[EpisodeLog]) -> dict:
+    """Failures per step type: up / down (height change > 5 cm), flat otherwise."""
+    return _failures_by(episodes, lambda e: e.stone_dz,
+                        lambda dz: np.where(dz > STEP_CLASS_DZ, "up", np.where(dz < -STEP_CLASS_DZ, "down", "flat")),
+                        ("up", "down", "flat"))
+
+
+def failures_by_side(episodes: list[EpisodeLog]) -> dict:
+    """Failures per side of the zig-zag: stones to the left (lateral offset > 0) or the right of
+    the stone before. A gait that leads with one foot may fail one side more (session 9: the
+    137.0M gallop at level 5, 20 episodes: right 14/88, left 6/68)."""
+    return _failures_by(episodes, lambda e: e.stone_dy, lambda dy: np.where(dy > 0, "left", "right"),
+                        ("left", "right"))
 
 
 @dataclass(frozen=True)
@@ -90,6 +109,8 @@ class EvalResult:
             out["fall_rate"] = out["terminations"] / len(self.episodes)
         if any(e.stone_dz is not None for e in self.episodes):
             out["failures_by_step"] = failures_by_step(self.episodes)
+        if any(e.stone_dy is not None for e in self.episodes):
+            out["failures_by_side"] = failures_by_side(self.episodes)
         arrivals = [e.arrivals for e in self.episodes if e.arrivals is not None]
         if arrivals:  # a gait that always leads with one foot shows here (session 8: right 283 of 284)
             out["arrivals_by_foot"] = dict(zip(FEET, np.sum(arrivals, axis=0).tolist()))
@@ -135,7 +156,8 @@ def run_episodes(env: gym.Env, executor: Executor, episodes: int, seed: int,
                                info.get("stones_reached"),
                                tuple(info["stone_dz"]) if "stone_dz" in info else None,
                                tuple(landed.count(f) for f in FEET) if "stones_reached" in info else None,
-                               _alternation(landed) if "stones_reached" in info else None))
+                               _alternation(landed) if "stones_reached" in info else None,
+                               tuple(info["stone_dy"]) if "stone_dy" in info else None))
     return EvalResult(logs, env_control_hz(env))
 
 

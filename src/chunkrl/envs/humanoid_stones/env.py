@@ -144,6 +144,7 @@ class HumanoidStonesEnv(gym.Env):
             # Height change onto each stone the episode went for (stones 1 .. target; the last
             # is the one it was on its way to when it ended): for failure counts by step type.
             info["stone_dz"] = np.diff(self.task.top[0, :self.target + 1, 2]).tolist()
+            info["stone_dy"] = np.diff(self.task.top[0, :self.target + 1, 1]).tolist()  # > 0: to the left
         return obs[0], float(reward[0]), bool(fell[0]), bool(truncated[0]), info
 
     # ---- exact save / restore ------------------------------------------------------------
