@@ -368,16 +368,16 @@ def plot_runs(runs: list[Path], out: Path) -> Path:
     for k, run in enumerate(runs):
         color = f"C{k}"
         every = read_train_log(run)
-        pairs = [(r["timesteps"] / 1e6, r, lv) for r, lv in zip(every, curriculum_levels(every))
+        recs = [(r["timesteps"] / 1e6, r, lv) for r, lv in zip(every, curriculum_levels(every))
                  if r.get("ep_rew_mean") is not None]
-        if not pairs:
+        if not recs:
             raise ChunkRLError(f"{run}/train_log.jsonl has no finished episodes yet")
-        steps = [s for s, _, _ in pairs]
-        axes[0].plot(steps, [r["ep_rew_mean"] for _, r, _ in pairs], lw=0.8, color=color, label=run.name)
-        st = [(s, r["stones_mean"]) for s, r, _ in pairs if "stones_mean" in r]
+        steps = [s for s, _, _ in recs]
+        axes[0].plot(steps, [r["ep_rew_mean"] for _, r, _ in recs], lw=0.8, color=color, label=run.name)
+        st = [(s, r["stones_mean"]) for s, r, _ in recs if "stones_mean" in r]
         if st:
             axes[1].plot(*zip(*st), lw=0.8, color=color, label=f"{run.name}: stones")
-        axes[1].step(steps, [lv for _, _, lv in pairs], where="post", lw=0.8, ls="--", color=color,
+        axes[1].step(steps, [lv for _, _, lv in recs], where="post", lw=0.8, ls="--", color=color,
                      label=f"{run.name}: level")
         gait = gait_points(run)
         one_foot = [(t / 1e6, c["right"] / (c["right"] + c["left"])) for t, _, c in gait if c["right"] + c["left"]]
