@@ -238,6 +238,21 @@ def curriculum_levels(records: list[dict]) -> list[int]:
     return levels
 
 
+def finished_history(run: Path) -> tuple[list[dict], list[int]]:
+    """A run's train-log records that have a mean training return, and the curriculum level
+    at each; a one-line error for a directory that is not a run or has no finished episode."""
+    from chunkrl.errors import ChunkRLError
+
+    run = Path(run)
+    if not (run / "train_log.jsonl").is_file():
+        raise ChunkRLError(f"{run} holds no train_log.jsonl (not a train-expert run)")
+    every = read_train_log(run)
+    kept = [(r, lv) for r, lv in zip(every, curriculum_levels(every)) if r.get("ep_rew_mean") is not None]
+    if not kept:
+        raise ChunkRLError(f"{run}/train_log.jsonl has no finished episodes yet")
+    return [r for r, _ in kept], [lv for _, lv in kept]
+
+
 def _sb3_progress(run: Path) -> list[dict]:
     """SB3's per-update CSV rows over all of a run's segments (train/std, approx_kl, ...)."""
     import csv
@@ -266,17 +281,8 @@ def plot_training(run: Path, out: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from chunkrl.errors import ChunkRLError
-
     run = Path(run)
-    if not (run / "train_log.jsonl").is_file():
-        raise ChunkRLError(f"{run} holds no train_log.jsonl (not a train-expert run)")
-    every = read_train_log(run)
-    levels = curriculum_levels(every)
-    recs = [r for r in every if r.get("ep_rew_mean") is not None]
-    levels = [lv for lv, r in zip(levels, every) if r.get("ep_rew_mean") is not None]
-    if not recs:
-        raise ChunkRLError(f"{run}/train_log.jsonl has no finished episodes yet")
+    recs, levels = finished_history(run)
     steps = np.array([r["timesteps"] for r in recs]) / 1e6
     fig, axes = plt.subplots(3, 1, figsize=(8, 8.5), sharex=True)
     ax = axes[0]
@@ -358,27 +364,17 @@ def plot_runs(runs: list[Path], out: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from chunkrl.errors import ChunkRLError
-
     runs = [Path(r) for r in runs]
-    for run in runs:
-        if not (run / "train_log.jsonl").is_file():
-            raise ChunkRLError(f"{run} holds no train_log.jsonl (not a train-expert run)")
+    histories = [finished_history(run) for run in runs]  # every run checked before drawing
     fig, axes = plt.subplots(3, 1, figsize=(8, 8.5), sharex=True)
-    for k, run in enumerate(runs):
+    for k, (run, (recs, levels)) in enumerate(zip(runs, histories)):
         color = f"C{k}"
-        every = read_train_log(run)
-        recs = [(r["timesteps"] / 1e6, r, lv) for r, lv in zip(every, curriculum_levels(every))
-                 if r.get("ep_rew_mean") is not None]
-        if not recs:
-            raise ChunkRLError(f"{run}/train_log.jsonl has no finished episodes yet")
-        steps = [s for s, _, _ in recs]
-        axes[0].plot(steps, [r["ep_rew_mean"] for _, r, _ in recs], lw=0.8, color=color, label=run.name)
-        st = [(s, r["stones_mean"]) for s, r, _ in recs if "stones_mean" in r]
+        steps = [r["timesteps"] / 1e6 for r in recs]
+        axes[0].plot(steps, [r["ep_rew_mean"] for r in recs], lw=0.8, color=color, label=run.name)
+        st = [(x, r["stones_mean"]) for x, r in zip(steps, recs) if "stones_mean" in r]
         if st:
             axes[1].plot(*zip(*st), lw=0.8, color=color, label=f"{run.name}: stones")
-        axes[1].step(steps, [lv for _, _, lv in recs], where="post", lw=0.8, ls="--", color=color,
-                     label=f"{run.name}: level")
+        axes[1].step(steps, levels, where="post", lw=0.8, ls="--", color=color, label=f"{run.name}: level")
         gait = gait_points(run)
         one_foot = [(t / 1e6, c["right"] / (c["right"] + c["left"])) for t, _, c in gait if c["right"] + c["left"]]
         alternating = [(t / 1e6, c["alternating"] / c["pairs"]) for t, _, c in gait if c["pairs"]]
