@@ -1,6 +1,7 @@
 """Humanoid stepping stones: physics sanity, the body as listed, reward terms, curriculum, restore."""
 
 import math
+import warnings
 
 import gymnasium as gym
 import mujoco
@@ -145,6 +146,17 @@ def test_curriculum_levels_really_change_the_stones():
     t = env.task
     pos, quat = stones.stone_pose(t.top[0, 7], t.tilt[0, 7], t.stone_yaw[0, 7])
     np.testing.assert_allclose(env.data.mocap_pos[env.stone_mocap[7]], pos)
+
+
+def test_vec_env_builds_without_sb3_warnings_and_reports_no_render_mode():
+    # SB3's VecEnv.__init__ asks every env for render_mode and warns (once per training
+    # start, logged per env) when the attribute is missing.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        venv = HumanoidStonesVecEnv(2, threads=1)
+    assert venv.render_mode is None and venv.get_attr("render_mode", 1) == [None]
+    with pytest.raises(AttributeError, match="no per-env attribute"):
+        venv.get_attr("no_such_attribute")
 
 
 def test_vec_env_matches_single_env_step_for_step():

@@ -179,7 +179,8 @@ def plot_rate_tradeoff(rho_dirs: list[Path], out: Path, sweep: Path | None = Non
 
     fig, ax = plt.subplots(figsize=(7.5, 4.6))
     if sweep is not None:
-        rows = list(csv.DictReader(open(Path(sweep) / "results.csv")))
+        with open(Path(sweep) / "results.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
         best: dict[int, dict] = {}
         for r in rows:
             if r.get("normalized_mean") in (None, "") or r["learner"] == "repeat":

@@ -20,6 +20,8 @@ control steps of 64 falling bodies, the final heights agree with continuous ``mj
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import mujoco
 import numpy as np
 from mujoco import rollout
@@ -60,7 +62,7 @@ def load_model(xml_path, n_slots: int = N_SLOTS, sensors: bool = True) -> mujoco
     """
     if n_slots < 1:
         raise ValueError(f"n_slots must be >= 1, got {n_slots}")
-    text = open(xml_path).read()
+    text = Path(xml_path).read_text()
     if "<sensor" in text or 'name="stone' in text:
         raise ValueError(f"{xml_path} already declares sensors or stones; load_model adds its own")
     size = " ".join(f"{h:g}" for h in STONE_HALF)

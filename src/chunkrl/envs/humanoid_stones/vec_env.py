@@ -34,7 +34,6 @@ class HumanoidStonesVecEnv(VecEnv):
         self._scratch = mujoco.MjData(self.model)  # resets are built here, then loaded into a row
         self.task = StonesTask(self.model, num_envs, curriculum_level, stall_steps)
         spaces = HumanoidStonesEnv(model=self.model)
-        self.render_mode = None
         super().__init__(num_envs, spaces.observation_space, spaces.action_space)
         self._actions = np.zeros((num_envs, self.model.nu))
         self._next_seed = [seed + i * 1_000_003 for i in range(num_envs)]
@@ -86,6 +85,8 @@ class HumanoidStonesVecEnv(VecEnv):
         return [indices] if isinstance(indices, int) else list(indices)
 
     def get_attr(self, attr_name, indices=None):
+        if attr_name == "render_mode":  # asked by VecEnv.__init__; render with the single env (render.py)
+            return [None] * len(self._targets(indices))
         if attr_name == "curriculum_level":
             return [int(self.task.level[i]) for i in self._targets(indices)]
         if attr_name == "cell_outcomes":  # shared by all envs: (stones reached, falls) per (yaw, pitch) cell
