@@ -442,6 +442,36 @@ def test_failures_by_step_type_count_the_stone_each_episode_went_for():
     assert info["stone_dy"] == [env.stone_tops[1, 1] - env.stone_tops[0, 1]] and info["stone_dy"][0] < 0  # zig-zag: right first
 
 
+def _run_to_fall(env, action):
+    while True:
+        _, _, term, trunc, info = env.step(action)
+        if term or trunc:
+            return term, info
+        assert "fall_cause" not in info
+
+
+def test_falls_are_told_apart_by_the_rule_that_ended_them():
+    from chunkrl.evaluation.evaluate import EpisodeLog, EvalResult, falls_by_cause
+
+    env = HumanoidStonesEnv(curriculum_level=0)
+    env.reset(seed=3)
+    term, info = _run_to_fall(env, np.zeros(21))  # limp: it sinks onto the stone
+    assert term and info["fall_cause"] == "toppled" and env.height_above_lowest_foot() <= 0.7
+    assert info["touched_target"] is False  # fell before stone 1
+    env.reset(seed=3)
+    env.data.qpos[1] = 2.0  # 2 m to the side of the stones: it drops, upright, past them
+    term, info = _run_to_fall(env, np.zeros(21))
+    assert term and info["fall_cause"] == "off_stones" and env.height_above_lowest_foot() > 0.7
+    logs = [EpisodeLog(1.0, 10, 10, 0, True, 2, fall_cause="toppled", touched_target=True),
+            EpisodeLog(1.0, 10, 10, 0, True, 0, fall_cause="toppled", touched_target=False),
+            EpisodeLog(1.0, 10, 10, 0, True, 1, fall_cause="off_stones", touched_target=False),
+            EpisodeLog(1.0, 1000, 1000, 0, False, 9)]
+    assert falls_by_cause(logs) == {"off_stones": {"falls": 1, "touched_target": 0},
+                                    "toppled": {"falls": 2, "touched_target": 1}}
+    assert EvalResult(logs, 60.0).summary()["falls_by_cause"] == falls_by_cause(logs)
+    assert "falls_by_cause" not in EvalResult(logs[3:], 60.0).summary()
+
+
 def test_layouts_from_a_cell_distribution_and_bad_distributions():
     p = np.zeros((stones.GRID, stones.GRID))
     p[2, 9] = 1.0  # yaw bin 2 (-12 deg), pitch bin 9 (+32 deg: up)

@@ -85,6 +85,10 @@ def cmd_evaluate(args) -> int:
         if "failures_by_side" in summary:
             sides = "; ".join(f"{k} {v['failures']}/{v['attempts']}" for k, v in summary["failures_by_side"].items())
             print(f"  failed / attempted stones by the side of the zig-zag: {sides}")
+        if "falls_by_cause" in summary:
+            causes = "; ".join(f"{k} {v['falls']} ({v['touched_target']} after touching the target)"
+                               for k, v in summary["falls_by_cause"].items())
+            print(f"  falls by cause: {causes}")
         if "arrivals_by_foot" in summary:
             feet = summary["arrivals_by_foot"]
             alt = summary["foot_alternation"]

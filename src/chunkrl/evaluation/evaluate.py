@@ -34,6 +34,10 @@ class EpisodeLog:
     stone_dy: tuple[float, ...] | None = None
     """Humanoid: lateral offset (m, world y; > 0: to the left) of each stone the episode went for
     from the stone before it, as ``stone_dz``: the zig-zag's side."""
+    fall_cause: str | None = None
+    """Humanoid, an episode that fell: the rule that ended it (HumanoidStonesEnv.FALL_CAUSES)."""
+    touched_target: bool | None = None
+    """Humanoid, an episode that fell: a foot had touched the stone it was going for."""
 
 FEET = ("right", "left", "both")  # EpisodeLog.arrivals order; the humanoid env's info["arrived_with"]
 STEP_CLASS_DZ = 0.05  # m: a step up / down is a height change of more than this
@@ -75,6 +79,17 @@ def failures_by_side(episodes: list[EpisodeLog]) -> dict:
                         ("left", "right"))
 
 
+def falls_by_cause(episodes: list[EpisodeLog]) -> dict:
+    """Falls per rule that ended them, each with how many had touched the stone they went for.
+    Session 10, the walk at 44.4M, 20 episodes: level 5, 19 of 20 toppled, none touching the
+    target (a step down or up collapses mid-swing); level 2, 11 toppled, 9 off the stones
+    (a foot missed the stone)."""
+    causes = sorted({e.fall_cause for e in episodes if e.fall_cause is not None})
+    return {c: {"falls": sum(e.fall_cause == c for e in episodes),
+                "touched_target": sum(e.fall_cause == c and bool(e.touched_target) for e in episodes)}
+            for c in causes}
+
+
 @dataclass(frozen=True)
 class EvalResult:
     episodes: list[EpisodeLog]
@@ -111,6 +126,8 @@ class EvalResult:
             out["failures_by_step"] = failures_by_step(self.episodes)
         if any(e.stone_dy is not None for e in self.episodes):
             out["failures_by_side"] = failures_by_side(self.episodes)
+        if any(e.fall_cause is not None for e in self.episodes):
+            out["falls_by_cause"] = falls_by_cause(self.episodes)
         arrivals = [e.arrivals for e in self.episodes if e.arrivals is not None]
         if arrivals:  # a gait that always leads with one foot shows here (session 8: right 283 of 284)
             out["arrivals_by_foot"] = dict(zip(FEET, np.sum(arrivals, axis=0).tolist()))
@@ -157,7 +174,8 @@ def run_episodes(env: gym.Env, executor: Executor, episodes: int, seed: int,
                                tuple(info["stone_dz"]) if "stone_dz" in info else None,
                                tuple(landed.count(f) for f in FEET) if "stones_reached" in info else None,
                                _alternation(landed) if "stones_reached" in info else None,
-                               tuple(info["stone_dy"]) if "stone_dy" in info else None))
+                               tuple(info["stone_dy"]) if "stone_dy" in info else None,
+                               info.get("fall_cause"), info.get("touched_target")))
     return EvalResult(logs, env_control_hz(env))
 
 
