@@ -4,9 +4,11 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from chunkrl.cli import main
+from chunkrl.errors import ChunkRLError
 
 
 def run_cli(*args):
@@ -108,6 +110,56 @@ def test_render_humanoid_writes_an_mp4_and_a_filmstrip(tmp_path):
     assert main(["render", "--task", "humanoid", "--steps", "12", "--out", str(tmp_path / "h.png")]) == 0
     assert (tmp_path / "h.png").stat().st_size > 10_000
     assert main(["render", "--task", "humanoid", "--steps", "12", "--out", str(tmp_path / "h.png")]) == 2  # no overwrite
+
+
+class _Clock:
+    """An episode of ``length`` steps whose frame is the step count (frame t: the state after t steps)."""
+
+    def __init__(self, length):
+        self.length, self.t = length, 0
+
+    def reset(self, seed=None):
+        self.t = 0
+        return 0, {}
+
+    def step(self, action):
+        self.t += 1
+        return self.t, 0.0, self.t == self.length, False, {}
+
+    def render(self):
+        return np.full((2, 2, 3), self.t, np.uint8)
+
+
+class _Act:
+    def reset(self):
+        pass
+
+    def act(self, obs):
+        return 0
+
+
+def test_render_frames_every_kth_step_and_the_episodes_last_steps():
+    from chunkrl.evaluation.render import record_frames
+
+    def shown(frames):
+        return [int(f[0, 0, 0]) for f in frames]
+
+    assert shown(record_frames(_Clock(50), _Act(), 5, 0)) == [0, 1, 2, 3, 4]
+    assert shown(record_frames(_Clock(50), _Act(), 12, 0, every=4)) == [0, 4, 8]
+    assert shown(record_frames(_Clock(7), _Act(), 12, 0, every=4)) == [0, 4]  # the episode ended at step 7
+    assert shown(record_frames(_Clock(50), _Act(), 12, 0, every=4, last=True)) == [42, 46, 50]
+    assert shown(record_frames(_Clock(50), _Act(), 3, 0, last=True)) == [48, 49, 50]
+    assert shown(record_frames(_Clock(5), _Act(), 12, 0, every=2, last=True)) == [1, 3, 5]  # shorter than --steps
+
+    class Unsteady(_Clock):  # ends one step later the second time: not reproducible
+        def reset(self, seed=None):
+            self.length += 1
+            return super().reset(seed)
+
+    with pytest.raises(ChunkRLError, match="deterministic executor"):
+        record_frames(Unsteady(20), _Act(), 4, 0, last=True)
+    with pytest.raises(ValueError, match="every"):
+        record_frames(_Clock(5), _Act(), 4, 0, every=0)
 
 
 def test_sweep_over_seeds_locally_and_on_ray_gives_one_table_and_the_same_runs(tmp_path, capsys):

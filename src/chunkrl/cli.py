@@ -280,12 +280,12 @@ def cmd_render(args) -> int:
         raise ChunkRLError(f"{out} exists; choose another --out")
     env = make_env(args.task, env_id=args.env_id, render_mode="rgb_array", **_level_kwargs(args))
     executor, desc = build_executor(args, env)
-    frames = record_frames(env, executor, args.steps, args.seed)
+    frames = record_frames(env, executor, args.steps, args.seed, every=args.every, last=args.last)
     out.parent.mkdir(parents=True, exist_ok=True)
     if out.suffix == ".png":
         filmstrip(frames, args.columns or desc.get("H", 6), out)
     else:
-        write_mp4(frames, int(env.metadata.get("render_fps", 30)), out)
+        write_mp4(frames, max(1, round(env.metadata.get("render_fps", 30) / args.every)), out)  # real time
     print(f"{len(frames)} frames of {desc['policy']} [{desc['executor']}] -> {out}")
     return 0
 
@@ -515,6 +515,10 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("--H-max", type=_positive_int)
     rn.add_argument("--scale", default="max0", choices=["max0", "abs"])
     rn.add_argument("--steps", type=_positive_int, default=24, help="control steps to render (default 24, as Fig. 6.5)")
+    rn.add_argument("--every", type=_positive_int, default=1, help="render every K-th control step (default 1)")
+    rn.add_argument("--last", action="store_true",
+                    help="the episode's last --steps control steps, ending at its fall or time limit "
+                         "(a deterministic executor; the episode is run twice)")
     rn.add_argument("--columns", type=_positive_int, help="filmstrip frames per row (default: the chunk size)")
     rn.add_argument("--seed", type=int, default=10_000)
     rn.add_argument("--level", type=int, help="humanoid: curriculum level 0 .. 5 (default 5)")

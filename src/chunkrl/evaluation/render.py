@@ -9,18 +9,45 @@ import numpy as np
 from chunkrl.errors import ChunkRLError
 
 
-def record_frames(env, executor, steps: int, seed: int) -> list[np.ndarray]:
-    obs, _ = env.reset(seed=seed)
-    executor.reset()
-    frames = [env.render()]
-    for _ in range(steps - 1):
-        obs, _, term, trunc, _ = env.step(executor.act(obs))
-        frames.append(env.render())
-        if term or trunc:
-            break
+def record_frames(env, executor, steps: int, seed: int, every: int = 1, last: bool = False) -> list[np.ndarray]:
+    """Frames of the episode reset with ``seed``: the state after control steps 0, every, 2 every, ...
+    below ``steps`` (frame 0: the reset state); it stops early if the episode ends.
+
+    ``last``: the episode's final ``steps`` control steps instead, the last frame its end (a
+    fall, or the time limit): one pass without rendering finds the end, a second one from
+    the same seed renders it, so the executor must act deterministically (checked)."""
+    if steps < 1 or every < 1:
+        raise ValueError(f"steps and every must be >= 1, got {steps}, {every}")
+    if not last:
+        frames, _ = _play(env, executor, seed, first=0, every=every, until=steps - 1)
+    else:
+        _, end = _play(env, executor, seed, first=None, every=every, until=None)
+        start = max(0, end - (steps - 1))
+        first = start + (end - start) % every  # so that the end's frame is among them
+        frames, again = _play(env, executor, seed, first=first, every=every, until=None)
+        if again != end:
+            raise ChunkRLError(f"the episode ended at step {end}, then at {again} from the same seed: "
+                               "--last needs a deterministic executor")
     if frames[0] is None:
         raise ChunkRLError("this env does not render rgb_array frames")
     return frames
+
+
+def _play(env, executor, seed: int, first: int | None, every: int, until: int | None):
+    """Run the seeded episode to its end or to step ``until``, rendering the state after
+    steps ``first``, ``first + every``, ... (``first`` None: no frames). -> (frames, steps run)."""
+    obs, _ = env.reset(seed=seed)
+    executor.reset()
+    frames = [env.render()] if first == 0 else []
+    t = 0
+    while until is None or t < until:
+        obs, _, term, trunc, _ = env.step(executor.act(obs))
+        t += 1
+        if first is not None and t >= first and (t - first) % every == 0:
+            frames.append(env.render())
+        if term or trunc:
+            break
+    return frames, t
 
 
 def filmstrip(frames: list[np.ndarray], columns: int, path: Path, label_every: int | None = None) -> Path:
