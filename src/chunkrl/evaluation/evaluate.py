@@ -81,9 +81,10 @@ def failures_by_side(episodes: list[EpisodeLog]) -> dict:
 
 def falls_by_cause(episodes: list[EpisodeLog]) -> dict:
     """Falls per rule that ended them, each with how many had touched the stone they went for.
-    Session 10, the walk at 44.4M, 20 episodes: level 5, 19 of 20 toppled, none touching the
-    target (a step down or up collapses mid-swing); level 2, 11 toppled, 9 off the stones
-    (a foot missed the stone)."""
+    Session 10, the walk at 44.8M, 20 episodes (seeds 70000+): level 5, 19 of 20 toppled, none
+    touching the target (the swing knee lands on the tilted stone's raised edge:
+    results/humanoid/mirror-44.8M-level5-fall-seed70001.png); level 2, 11 toppled, 9 off the
+    stones (a foot missed the stone)."""
     causes = sorted({e.fall_cause for e in episodes if e.fall_cause is not None})
     return {c: {"falls": sum(e.fall_cause == c for e in episodes),
                 "touched_target": sum(e.fall_cause == c and bool(e.touched_target) for e in episodes)}

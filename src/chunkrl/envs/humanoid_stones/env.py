@@ -69,6 +69,7 @@ class HumanoidStonesEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": int(CONTROL_HZ)}
     dt = DT
+    FALL_CAUSES = ("toppled", "off_stones", "nonfinite")  # info["fall_cause"] (_fall_cause)
 
     def __init__(self, curriculum_level: int = MAX_LEVEL, render_mode: str | None = None,
                  model: mujoco.MjModel | None = None):
@@ -149,8 +150,6 @@ class HumanoidStonesEnv(gym.Env):
             info["stone_dz"] = np.diff(self.task.top[0, :self.target + 1, 2]).tolist()
             info["stone_dy"] = np.diff(self.task.top[0, :self.target + 1, 1]).tolist()  # > 0: to the left
         return obs[0], float(reward[0]), bool(fell[0]), bool(truncated[0]), info
-
-    FALL_CAUSES = ("toppled", "off_stones", "nonfinite")
 
     def _fall_cause(self, target: int, finite: bool) -> tuple[str, bool]:
         """Which of the fall rules (task.py ``_reward``) ended the episode, and whether a foot had
