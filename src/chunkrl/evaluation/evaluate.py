@@ -35,7 +35,7 @@ class EpisodeLog:
     """Humanoid: lateral offset (m, world y; > 0: to the left) of each stone the episode went for
     from the stone before it, as ``stone_dz``: the zig-zag's side."""
     fall_cause: str | None = None
-    """Humanoid, an episode that fell: the rule that ended it (HumanoidStonesEnv.FALL_CAUSES)."""
+    """Humanoid, an episode that fell: the rule that ended it (task.py FALL_CAUSES, or "nonfinite")."""
     touched_target: bool | None = None
     """Humanoid, an episode that fell: a foot had touched the stone it was going for."""
 

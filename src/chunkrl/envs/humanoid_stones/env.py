@@ -31,8 +31,8 @@ from gymnasium import spaces
 
 from chunkrl.envs.humanoid_stones.physics import SUBSTEPS, BatchPhysics, load_model
 from chunkrl.envs.humanoid_stones.stones import MAX_LEVEL
-from chunkrl.envs.humanoid_stones.task import (CONTROL_HZ, DT, FALL_PENALTY, FELL_MARGIN, OBS_DIM, OBS_ROBOT, TALL_HEIGHT,
-                                              TERMS, StonesTask)
+from chunkrl.envs.humanoid_stones.task import (CONTROL_HZ, DT, FALL_CAUSES, FALL_PENALTY, OBS_DIM, OBS_ROBOT, TERMS,
+                                              StonesTask)
 
 XML = Path(__file__).with_name("humanoid.xml")
 __all__ = ["XML", "SUBSTEPS", "HumanoidStonesEnv", "load_model", "step_outputs"]
@@ -69,7 +69,6 @@ class HumanoidStonesEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": int(CONTROL_HZ)}
     dt = DT
-    FALL_CAUSES = ("toppled", "off_stones", "nonfinite")  # info["fall_cause"] (_fall_cause)
 
     def __init__(self, curriculum_level: int = MAX_LEVEL, render_mode: str | None = None,
                  model: mujoco.MjModel | None = None):
@@ -143,28 +142,15 @@ class HumanoidStonesEnv(gym.Env):
             on = self.physics.sensordata[0, self.task.contacts].reshape(2, self.task.n_slots)[:, target % self.task.n_slots]
             info["arrived_with"] = ("none", "left", "right", "both")[2 * int(on[0] > 0) + int(on[1] > 0)]
         if fell[0]:
-            info["fall_cause"], info["touched_target"] = self._fall_cause(target, bool(finite[0]))
+            # the rule that ended it (task.py FALL_CAUSES), and whether a foot had touched its target
+            info["fall_cause"] = FALL_CAUSES[self.task.fall_cause[0]] if finite[0] else "nonfinite"
+            info["touched_target"] = bool(self.task.bonus_paid[0])
         if fell[0] or truncated[0]:
             # Height change onto each stone the episode went for (stones 1 .. target; the last
             # is the one it was on its way to when it ended): for failure counts by step type.
             info["stone_dz"] = np.diff(self.task.top[0, :self.target + 1, 2]).tolist()
             info["stone_dy"] = np.diff(self.task.top[0, :self.target + 1, 1]).tolist()  # > 0: to the left
         return obs[0], float(reward[0]), bool(fell[0]), bool(truncated[0]), info
-
-    def _fall_cause(self, target: int, finite: bool) -> tuple[str, bool]:
-        """Which of the fall rules (task.py ``_reward``) ended the episode, and whether a foot had
-        touched the stone it was going for: "toppled", the root 0.7 m or less above the lowest
-        foot (the "tall" rule; checked first, as both may hold); "off_stones", the root below
-        the lower of the stone it left and its target plus FELL_MARGIN (a foot missed a stone).
-        ``target``: the target before the step, the one the fall rules used."""
-        if not finite:
-            return "nonfinite", False
-        reading = self.task.read(self.physics)
-        top = self.task.top[0]
-        floor = min(top[target - 1, 2], top[target, 2]) + FELL_MARGIN
-        cause = "toppled" if reading.height[0] <= TALL_HEIGHT else "off_stones"
-        assert cause == "toppled" or reading.root_pos[0, 2] < floor, "fell by no rule"
-        return cause, bool(self.task.bonus_paid[0])
 
     # ---- exact save / restore ------------------------------------------------------------
     def get_state(self) -> dict[str, Any]:

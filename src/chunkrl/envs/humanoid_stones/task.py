@@ -41,6 +41,8 @@ PITCH_OK, ROLL_OK = (-0.2, 0.4), (-0.4, 0.4)
 FELL_MARGIN = 0.35  # m
 INIT_QPOS_NOISE, INIT_QVEL_NOISE = 0.05, 0.1
 TERMS = ("progress", "energy", "step_bonus", "target_bonus", "speed", "tall", "posture", "joints")
+FALL_CAUSES = ("", "toppled", "off_stones", "stalled")
+"""StonesTask.fall_cause codes (0: no fall): the rule that ended a row's episode at the last step."""
 
 
 # ---- the per-step maths, compiled ---------------------------------------------------------------
@@ -111,9 +113,10 @@ def _observe(rows, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, tilt,
 @njit(cache=True)
 def _reward(actions, act_dof, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, cell, target, contact_run,
             bonus_paid, prev_dist, since_progress, steps, stall_steps, cell_reached, cell_failed,
-            reward, terms, fell, truncated):
+            reward, terms, cause, truncated):
     """Every row's reward terms (allsteps.md "Reward and termination", TERMS order) into ``terms``
-    and their sum into ``reward``; advances the targets and counts arrivals and falls per cell."""
+    and their sum into ``reward``; advances the targets and counts arrivals and falls per cell.
+    ``cause``: the FALL_CAUSES code of the rule that ended the row's episode, 0 if none."""
     nh = len(qadr)
     for i in range(len(target)):
         k = target[i]
@@ -148,7 +151,9 @@ def _reward(actions, act_dof, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots,
         speed = -max(math.hypot(state[i, qv0], state[i, qv0 + 1]) - SPEED_LIMIT, 0.0)
         # a fall: too low above the lowest foot, or off the stones
         floor = min(top[i, k - 1, 2], top[i, k, 2]) + FELL_MARGIN
-        down = height <= TALL_HEIGHT or rz < floor
+        toppled = height <= TALL_HEIGHT
+        down = toppled or rz < floor
+        code = (1 if toppled else 2) if down else 0  # FALL_CAUSES; toppled first, as both may hold
         tall = FALL_PENALTY if down else TALL_BONUS
         posture = 0.0
         if not (PITCH_OK[0] < pitch < PITCH_OK[1]):
@@ -177,12 +182,12 @@ def _reward(actions, act_dof, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots,
         else:
             prev_dist[i] = dist
             since_progress[i] += 1
-        if stall_steps >= 0 and since_progress[i] >= stall_steps:
-            down = True  # the stall time-out ends like a fall, no extra penalty
+        if stall_steps >= 0 and since_progress[i] >= stall_steps and not down:
+            down, code = True, 3  # the stall time-out ends like a fall, no extra penalty
         # outcomes per cell: a fall counts against the stone the episode was going for
         if down and cell[i, target[i]] >= 0:
             cell_failed[cell[i, target[i]]] += 1
-        fell[i] = down
+        cause[i] = code
         truncated[i] = not down and steps[i] >= MAX_STEPS
 
 
@@ -247,6 +252,8 @@ class StonesTask:
         self.target = np.ones(n, np.int64)
         self.contact_run = np.zeros(n, np.int64)
         self.bonus_paid = np.zeros(n, bool)
+        self.fall_cause = np.zeros(n, np.int8)
+        """Per row, the FALL_CAUSES code of the rule that ended its episode at the last step (0: none)."""
         self.steps = np.zeros(n, np.int64)
         self.prev_dist = np.zeros(n)
         self._rows = np.arange(n)
@@ -320,12 +327,12 @@ class StonesTask:
         """
         n = self.n
         reward, terms = np.empty(n), np.empty((n, len(TERMS)))
-        fell, truncated = np.empty(n, bool), np.empty(n, bool)
+        truncated = np.empty(n, bool)
         stall = -1 if self.stall_steps is None else int(self.stall_steps)
         _reward(np.ascontiguousarray(actions, np.float64), self.act_dof, *self._kernel_args(physics), self.top,
                 self.cell, self.target, self.contact_run, self.bonus_paid, self.prev_dist, self.since_progress, self.steps,
-                stall, self.cell_reached, self.cell_failed, reward, terms, fell, truncated)
-        return reward, terms, fell, truncated
+                stall, self.cell_reached, self.cell_failed, reward, terms, self.fall_cause, truncated)
+        return reward, terms, self.fall_cause > 0, truncated
 
     # ---- snapshot of one row -----------------------------------------------------------------
     _FIELDS = ("level", "top", "tilt", "stone_yaw", "stone_pos", "stone_quat", "cell", "target", "contact_run",
