@@ -226,6 +226,8 @@ def test_stall_time_out_is_a_training_aid_only():
     a = np.zeros((1, 21))
     dones = [venv.step(a)[2][0] for _ in range(5)]
     assert dones == [False] * 4 + [True]  # 5 steps without a new stone
+    from chunkrl.envs.humanoid_stones.task import FALL_CAUSES
+    assert FALL_CAUSES[venv.task.fall_cause[0]] == "stalled"  # not a fall by the stones' rules
     env = HumanoidStonesEnv(curriculum_level=0)  # evaluation env: no time-out
     env.reset(seed=0)
     assert env.task.stall_steps is None
