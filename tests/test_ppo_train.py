@@ -490,3 +490,22 @@ def test_adaptive_sampler_normalised_score_aims_at_the_frontier_below_the_best_c
     assert np.argmax(relative) == 7 and relative[7] > 3 * relative[0]
     np.testing.assert_allclose(sampler(True).score().max(), 1.0)
     assert plain.shape == (GRID * GRID,) and np.isclose(relative.sum(), 1.0)
+
+
+def test_bf16_trunks_fall_back_to_float32_where_the_cpu_lacks_bf16(monkeypatch):
+    # Emulated bf16 made both trunks 14.6x slower on an AVX2-only CPU: the setting must then
+    # give float32 and say so, and keep bf16 where the hardware has it.
+    from dataclasses import replace
+
+    import pytest
+
+    from chunkrl.experts import allsteps_policy
+    from chunkrl.experts.ppo import bf16_trunks, preset
+
+    cfg = preset("humanoid")
+    monkeypatch.setattr(allsteps_policy, "native_bf16", lambda: False)
+    with pytest.warns(RuntimeWarning, match="no bfloat16 hardware"):
+        assert bf16_trunks(cfg) is False
+    monkeypatch.setattr(allsteps_policy, "native_bf16", lambda: True)
+    assert bf16_trunks(cfg) is True
+    assert bf16_trunks(replace(cfg, bf16_trunks=False)) is False

@@ -15,6 +15,20 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 SOFTSIGN_LAYERS = 3
 
 
+def native_bf16() -> bool:
+    """Whether this CPU multiplies bfloat16 in hardware (AVX512-BF16 or AMX, oneDNN's test).
+
+    Without it torch emulates bf16 and the trunks get slower, not faster: on a 2-core AMD EPYC
+    (Zen 1, AVX2 only) one forward + backward of both 5 x 256 trunks on a batch of 1000 took
+    48.1 ms in float32 and 702.9 ms under bf16 autocast (14.6x slower; the humanoid's first
+    PPO update ran > 5 min instead of ~8 s).
+    """
+    try:
+        return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):  # private oneDNN query gone in some torch build
+        return False
+
+
 class AllstepsExtractor(torch.nn.Module):
     """Actor trunk (softsign x 3, then ReLU) and critic trunk (ReLU), side by side.
 

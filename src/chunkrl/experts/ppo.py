@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import time
+import warnings
 from collections import deque
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -343,7 +344,7 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
             if buf and "stones_reached" in buf[0]:
                 rec["stones_mean"] = float(np.mean([e["stones_reached"] for e in buf]))
             rec["update_threads"] = self._threads.choose()
-            rec["bf16_trunks"] = cfg.bf16_trunks
+            rec["bf16_trunks"] = bool(getattr(self.model.policy.mlp_extractor, "bf16", False))  # as run
             self._t_update = now
             with open(out / "train_log.jsonl", "a") as f:
                 f.write(json.dumps(rec) + "\n")
@@ -408,6 +409,21 @@ def _curriculum_callback(out: Path, cfg: PPOExpertConfig):
             atomic_write_json(out / "curriculum.json", state)
 
     return Curriculum()
+
+
+def bf16_trunks(cfg: PPOExpertConfig) -> bool:
+    """``cfg.bf16_trunks`` where this CPU has bf16 hardware, else float32 with a warning: emulated
+    bf16 made the update 14.6x slower (allsteps_policy.native_bf16). Each train_log record says
+    which ran."""
+    if not cfg.bf16_trunks:
+        return False
+    from chunkrl.experts.allsteps_policy import native_bf16
+
+    if native_bf16():
+        return True
+    warnings.warn("bf16_trunks: this CPU has no bfloat16 hardware (AVX512-BF16 / AMX); "
+                  "the trunks run in float32", RuntimeWarning, stacklevel=2)
+    return False
 
 
 def make_vec(cfg: PPOExpertConfig, level: int = 0):
@@ -599,8 +615,8 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
             head, centre = head[0], np.arctanh(np.clip(centre, -0.99, 0.99))
         with torch.no_grad():
             head.bias.copy_(torch.as_tensor(centre, dtype=torch.float32))
-    if cfg.actor == "allsteps":
-        model.policy.mlp_extractor.bf16 = cfg.bf16_trunks  # run-time, not in the checkpoint
+    if cfg.actor == "allsteps":  # run-time, not in the checkpoint
+        model.policy.mlp_extractor.bf16 = bf16_trunks(cfg)
     # The run's config wins over the values saved in the checkpoint (a resumed run may change them).
     model.target_kl, model.ent_coef = cfg.target_kl, cfg.ent_coef
     if cfg.mirror_coef > 0:
