@@ -22,6 +22,8 @@ Run: python benchmarks/humanoid_vec_env.py [--envs 100] [--policy ZIP]
 """
 
 import argparse
+import os
+import platform
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -78,6 +80,18 @@ class RawMjStep:
         for f in pending:
             f.result()
         return time.perf_counter() - t0
+
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux /proc/cpuinfo; elsewhere what platform says)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def main():
@@ -156,6 +170,7 @@ def main():
     print(f"  physics share of the batched env's step time: {venv.physics_seconds / seconds['env']:.2f}; "
           f"actions: {'policy ' + args.policy if args.policy else 'random'}, "
           f"one reset per {args.steps * n / max(resets, 1):.0f} env steps")
+    print(f"  machine: {cpu_model()}, {os.cpu_count()} cores (speeds differ by CPU: compare ratios, not rates)")
     if other is not None:
         print(f"  env with {other.task.n_slots} stone bodies on the same steps: {rate['other']:,.0f} control steps/s; "
               f"env ({venv.task.n_slots} slots) / it: {rate['env'] / rate['other']:.2f}")
