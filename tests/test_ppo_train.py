@@ -6,6 +6,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 
 SCRIPT = r"""
 import sys
@@ -127,6 +129,7 @@ def test_fused_adam_takes_the_same_steps_as_the_default(tmp_path, monkeypatch):
     assert moved > 1e-3 and gap < 1e-4 * moved  # rounding apart, not a different step
 
 
+@pytest.mark.filterwarnings("ignore:bf16_trunks:RuntimeWarning")  # CPUs without bf16 hardware
 def test_allsteps_actor_bounds_the_mean_and_survives_save_and_load(tmp_path):
     import numpy as np
     import torch
@@ -159,6 +162,11 @@ def test_allsteps_actor_bounds_the_mean_and_survives_save_and_load(tmp_path):
     o = np.random.default_rng(1).normal(size=(5, 3)).astype(np.float32)
     np.testing.assert_array_equal(model.predict(o, deterministic=True)[0], again.predict(o, deterministic=True)[0])
     assert (tmp_path / "run" / "actor.safetensors").exists()
+    # bf16_trunks=True ran in bf16 exactly where this CPU has bf16 hardware, and the log says so
+    from chunkrl.experts.allsteps_policy import native_bf16
+
+    records = [json.loads(line) for line in (tmp_path / "run" / "train_log.jsonl").read_text().splitlines()]
+    assert records and all(r["bf16_trunks"] is native_bf16() for r in records)
 
 
 def test_bf16_trunks_stay_close_to_float32_train_and_do_not_depend_on_the_batch():
@@ -496,8 +504,6 @@ def test_bf16_trunks_fall_back_to_float32_where_the_cpu_lacks_bf16(monkeypatch):
     # Emulated bf16 made both trunks 14.6x slower on an AVX2-only CPU: the setting must then
     # give float32 and say so, and keep bf16 where the hardware has it.
     from dataclasses import replace
-
-    import pytest
 
     from chunkrl.experts import allsteps_policy
     from chunkrl.experts.ppo import bf16_trunks, preset
