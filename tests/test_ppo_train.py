@@ -391,6 +391,27 @@ def test_a_resumed_run_takes_changed_settings_from_its_config(tmp_path):
     assert int(float(rows[0]["train/n_updates"])) == 2 * 5 + 1  # one early-stopped epoch after the resume, not 5
 
 
+def test_a_resume_may_change_the_epochs_per_update(tmp_path):
+    """--n-epochs on --resume: recorded as a change, and the resumed updates run that many epochs
+    (the checkpoint's saved n_epochs gives way), counted by SB3's n_updates."""
+    import csv
+    import json
+    from dataclasses import replace
+
+    from chunkrl.experts.ppo import preset, read_run_config, train_expert
+
+    run = tmp_path / "run"
+    cfg = replace(preset("pendulum"), hidden=(16, 16), total_timesteps=2048, n_steps=256, eval_episodes=1, n_epochs=5)
+    train_expert(cfg, run, progress=False)  # 4 envs x 256 steps: 2 updates x 5 epochs
+    train_expert(cfg, run, resume=True, progress=False, total_timesteps=4096, n_epochs=2)  # 2 more updates
+    changed = json.loads((run / "config.json").read_text())["changed"]
+    assert changed[-1]["n_epochs"] == [5, 2] and changed[-1]["from_timesteps"] == 2048
+    assert read_run_config(run).n_epochs == 2
+    rows = [r for r in csv.DictReader(open(run / "sb3_log" / "segment-1" / "progress.csv")) if r.get("train/n_updates")]
+    # SB3 logs an update's numbers at the next roll-out's end: the first resumed update's, 2 epochs (not 5)
+    assert [int(float(r["train/n_updates"])) for r in rows] == [2 * 5 + 2]
+
+
 def test_progress_evaluations_are_logged_on_schedule_and_switched_on_by_a_resume(tmp_path):
     """eval_log.jsonl: deterministic episodes every progress_eval_every steps, the same numbers
     as evaluating that policy's checkpoint afterwards (fixed seeds); a resume may switch it on."""

@@ -41,6 +41,12 @@ class PPOExpertConfig:
     n_steps: int = 1024
     batch_size: int = 64
     n_epochs: int = 10
+    """PPO epochs per update (ALLSTEPS: 10). A resume may change it (``--n-epochs``). Why the
+    walk went to 5 at 80.4M steps (session 12): on a CPU without bf16 (AMD EPYC, AVX2, 2 cores) an
+    update of 10 epochs took 32-40 s against a 6 s roll-out; one update of that run's
+    80.2M checkpoint, full-batch approx. KL / clip fraction after each epoch: 0.0074 / 0.10,
+    0.0106, 0.0115, 0.0175 / 0.27 at epoch 4, then 0.016, 0.014, 0.020, 0.016, 0.020, 0.020 / 0.30:
+    the clip holds the policy from epoch ~4, and epochs 5-10 cost half the update."""
     gamma: float = 0.99
     gae_lambda: float = 0.95
     learning_rate: float = 3e-4
@@ -536,7 +542,7 @@ def _segments_wall(log: list[dict]) -> float:
 
 
 RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_levels", "adaptive_sampling",
-                    "adaptive_normalise", "ent_coef", "mirror_coef")
+                    "adaptive_normalise", "ent_coef", "mirror_coef", "n_epochs")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 
@@ -618,7 +624,7 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
     if cfg.actor == "allsteps":  # run-time, not in the checkpoint
         model.policy.mlp_extractor.bf16 = bf16_trunks(cfg)
     # The run's config wins over the values saved in the checkpoint (a resumed run may change them).
-    model.target_kl, model.ent_coef = cfg.target_kl, cfg.ent_coef
+    model.target_kl, model.ent_coef, model.n_epochs = cfg.target_kl, cfg.ent_coef, cfg.n_epochs
     if cfg.mirror_coef > 0:
         from chunkrl.envs.mirror import task_mirror
 
