@@ -27,17 +27,23 @@ def test_zero_weight_is_sb3_ppo():
 
 
 def test_mirror_loss_makes_the_policy_symmetric():
+    """Also with the loss on a quarter of each minibatch (mirror_fraction): a different update
+    (it is applied), and still a symmetric policy."""
     torch.set_num_threads(1)
     states = torch.as_tensor(np.random.default_rng(0).uniform(-1, 1, (512, 3)), dtype=torch.float32)
     states[:, :2] /= states[:, :2].norm(dim=1, keepdim=True)  # on the circle, as Pendulum's (cos, sin)
-    losses = {}
-    for coef in (0.0, 10.0):
+    losses, params = {}, {}
+    for coef, fraction in ((0.0, 1.0), (10.0, 1.0), (10.0, 0.25)):
         model = _make(MirrorPPO)
         model.mirror, model.mirror_coef = task_mirror("pendulum"), coef  # theta -> -theta
+        model.mirror_fraction = fraction
         model.learn(1024)
         with torch.no_grad():
-            losses[coef] = model.mirror_loss(states).item()
-    assert losses[10.0] < 0.2 * losses[0.0], losses
+            losses[coef, fraction] = model.mirror_loss(states).item()
+        params[coef, fraction] = torch.cat([p.flatten() for p in model.policy.parameters()])
+    assert losses[10.0, 1.0] < 0.2 * losses[0.0, 1.0], losses
+    assert losses[10.0, 0.25] < 0.2 * losses[0.0, 1.0], losses
+    assert not torch.equal(params[10.0, 1.0], params[10.0, 0.25])
 
 
 def test_weight_without_maps_is_an_error():
@@ -47,7 +53,7 @@ def test_weight_without_maps_is_an_error():
         model.learn(256)
 
 
-def test_train_expert_with_a_mirror_weight_resumes_and_loads_as_ppo(tmp_path):
+def test_train_expert_with_a_mirror_weight_resumes_and_loads_as_ppo(tmp_path, monkeypatch):
     """A run with mirror_coef: logged mirror loss; a resume may change the weight (recorded);
     its checkpoint loads with plain PPO (evaluate, ship) and acts the same."""
     import csv
@@ -63,14 +69,23 @@ def test_train_expert_with_a_mirror_weight_resumes_and_loads_as_ppo(tmp_path):
     train_expert(cfg, run, progress=False)
     rows = [r for r in csv.DictReader(open(run / "sb3_log" / "segment-0" / "progress.csv")) if r.get("train/n_updates")]
     assert float(rows[0]["train/mirror_loss"]) > 0
-    train_expert(cfg, run, resume=True, progress=False, total_timesteps=3072, mirror_coef=1.0)
-    assert read_run_config(run).mirror_coef == 1.0
-    assert json.loads((run / "config.json").read_text())["changed"][-1]["mirror_coef"] == [4.0, 1.0]
+    rows_seen = []  # the rows each minibatch's mirror loss saw, in the resumed run
+    loss = MirrorPPO.mirror_loss
+    monkeypatch.setattr(MirrorPPO, "mirror_loss",
+                        lambda self, obs, mu=None: rows_seen.append(len(obs)) or loss(self, obs, mu))
+    train_expert(cfg, run, resume=True, progress=False, total_timesteps=3072, mirror_coef=1.0, mirror_fraction=0.5)
+    assert rows_seen and set(rows_seen) == {cfg.batch_size // 2}
+    assert (read_run_config(run).mirror_coef, read_run_config(run).mirror_fraction) == (1.0, 0.5)
+    changed = json.loads((run / "config.json").read_text())["changed"][-1]
+    assert changed["mirror_coef"] == [4.0, 1.0] and changed["mirror_fraction"] == [1.0, 0.5]
     obs = np.zeros((1, 3), np.float32)
     assert np.array_equal(PPO.load(run / "model.zip", device="cpu").predict(obs, deterministic=True)[0],
                           MirrorPPO.load(run / "model.zip", device="cpu").predict(obs, deterministic=True)[0])
     with pytest.raises(ValueError, match="use_sde"):  # the loss is on a plain Gaussian's mean
         replace(preset("pendulum"), mirror_coef=1.0)
+    for bad in (0.0, 1.5):
+        with pytest.raises(ValueError, match="mirror_fraction"):
+            replace(cfg, mirror_fraction=bad)
     with pytest.raises(ValueError, match="mirror_coef"):  # PointMass has no mirror maps
         replace(preset("pointmass"), mirror_coef=1.0)
     with pytest.raises(ChunkRLError, match="mirror_coef"):  # as the CLI passes it: one line, no run dir

@@ -34,10 +34,12 @@ class MirrorPPO(PPO):
     """
 
     mirror_coef: float = 0.0
+    mirror_fraction: float = 1.0
+    """Share of each minibatch (its first rows) the mirror loss is evaluated on; run-time, like ``mirror``."""
     mirror = None
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "mirror"]
+        return [*super()._excluded_save_params(), "mirror", "mirror_fraction"]
 
     def mean_actions(self, obs: torch.Tensor) -> torch.Tensor:
         """The Gaussian's mean action (tanh-bounded for the ALLSTEPS actor), with gradients."""
@@ -108,7 +110,9 @@ class MirrorPPO(PPO):
                 logs["entropy_loss"].append(entropy_loss.item())
                 loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
                 if self.mirror_coef > 0:
-                    mirror_loss = self.mirror_loss(batch.observations, mu)
+                    # SB3's minibatches are random draws from the roll-out: the first k rows are one too
+                    k = max(1, round(self.mirror_fraction * len(mu)))
+                    mirror_loss = self.mirror_loss(batch.observations[:k], mu[:k])
                     logs["mirror_loss"].append(mirror_loss.item())
                     loss = loss + self.mirror_coef * mirror_loss
                 with torch.no_grad():  # SB3's early stop on the approximate KL (k3 estimator)

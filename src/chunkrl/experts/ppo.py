@@ -92,6 +92,12 @@ class PPOExpertConfig:
     mirror_coef: float = 0.0
     """Weight of the mirror-symmetry loss on the mean action (experts/mirror_ppo.py; Yu et al.
     2018 used 4); 0: SB3's PPO. Needs the task's mirror maps (envs/mirror.py)."""
+    mirror_fraction: float = 1.0
+    """Share of each minibatch the mirror loss is evaluated on (its first rows: the minibatch is a
+    random draw, so the loss stays unbiased, with more variance). Why: the mirrored actor pass is
+    the update's largest extra cost. Humanoid actor and critic 5 x 256, minibatch 1000, forward +
+    backward on 2 threads of an AMD EPYC (AVX2, float32), session 12: 79.6 ms with the loss on
+    the whole minibatch, 60.5 ms on a quarter, 51.6 ms without it."""
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
     use_sde: bool = False
@@ -142,6 +148,8 @@ class PPOExpertConfig:
             raise ValueError(f"mirror_coef needs a task with mirror maps (humanoid, pendulum), not {self.task!r}")
         if self.mirror_coef > 0 and self.use_sde:
             raise ValueError("mirror_coef needs use_sde=False (the loss is on a plain Gaussian's mean)")
+        if not 0 < self.mirror_fraction <= 1:
+            raise ValueError(f"mirror_fraction must be in (0, 1], got {self.mirror_fraction}")
         self.sampling_config()  # validates the adaptive settings
 
     def sampling_config(self):
@@ -542,7 +550,7 @@ def _segments_wall(log: list[dict]) -> float:
 
 
 RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_levels", "adaptive_sampling",
-                    "adaptive_normalise", "ent_coef", "mirror_coef", "n_epochs")
+                    "adaptive_normalise", "ent_coef", "mirror_coef", "mirror_fraction", "n_epochs")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 
@@ -629,6 +637,7 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
         from chunkrl.envs.mirror import task_mirror
 
         model.mirror, model.mirror_coef = task_mirror(cfg.task), cfg.mirror_coef
+        model.mirror_fraction = cfg.mirror_fraction
     if cfg.fused_adam:  # run-time too: SB3 rebuilds the optimizer from its saved kwargs on load
         for group in model.policy.optimizer.param_groups:
             group["fused"], group["foreach"] = True, False
