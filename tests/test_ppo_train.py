@@ -72,6 +72,31 @@ def test_curriculum_steps_up_when_the_mean_return_passes_the_threshold(tmp_path)
     assert venv.task.level.tolist() == [1, 1]
 
 
+def test_a_resume_may_raise_the_curriculum_floor(tmp_path):
+    """--curriculum-floor on --resume: recorded, the envs train at the floor from the first roll-out
+    on (curriculum.json and train_log say so), and a floor outside 0..5 is refused."""
+    from dataclasses import replace
+
+    import pytest
+
+    from chunkrl.experts.ppo import preset, read_run_config, train_expert
+
+    run = tmp_path / "run"
+    cfg = replace(preset("humanoid"), hidden=(16,) * 5, n_envs=2, n_steps=64, batch_size=64, n_epochs=1,
+                  total_timesteps=128, checkpoint_every=128, eval_episodes=1, progress_eval_every=0, bf16_trunks=False)
+    train_expert(cfg, run, progress=False)
+    assert json.loads((run / "curriculum.json").read_text())["level"] == 0
+    train_expert(cfg, run, resume=True, progress=False, total_timesteps=256, curriculum_floor=4)
+    assert read_run_config(run).curriculum_floor == 4
+    assert json.loads((run / "config.json").read_text())["changed"][-1]["curriculum_floor"] == [0, 4]
+    assert json.loads((run / "curriculum.json").read_text())["level"] == 4
+    levels = [json.loads(x)["curriculum_level"] for x in (run / "train_log.jsonl").read_text().splitlines()]
+    assert levels == [0, 4]  # one roll-out (2 envs x 64 steps) before the resume, one after
+    for bad in (-1, 6):
+        with pytest.raises(ValueError, match="curriculum_floor"):
+            replace(cfg, curriculum_floor=bad)
+
+
 def test_humanoid_preset_carries_the_allsteps_ppo_settings():
     # allsteps.md: Adam eps 1e-5, gradient-norm clip 2.0, no entropy bonus, value coefficient 1,
     # log-std -1.5, gamma 0.99, lambda 0.95, minibatch ~1024 (40 of 1000 per 40k), 10 epochs, 5 x 256.

@@ -40,7 +40,7 @@ def cmd_train_expert(args) -> int:
                        adaptive_sampling=True if args.adaptive_sampling else None,
                        adaptive_normalise=True if args.adaptive_normalise else None, ent_coef=args.ent_coef,
                        mirror_coef=args.mirror_coef, mirror_fraction=args.mirror_fraction,
-                       n_epochs=args.n_epochs)
+                       n_epochs=args.n_epochs, curriculum_floor=args.curriculum_floor)
     e = ref["expert"]
     print(f"expert {args.task}: mean {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "
           f"{e['episodes']} episodes; reference ({ref['reference_policy']}) {ref['reference']['mean']:.1f}; "
@@ -373,6 +373,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "2018: 4; default 0, plain PPO); on --resume, recorded as a change")
     t.add_argument("--mirror-fraction", type=float, metavar="F",
                    help="share of each minibatch the mirror loss is evaluated on (default 1); on --resume, "
+                        "recorded as a change")
+    t.add_argument("--curriculum-floor", type=int, metavar="L",
+                   help="humanoid: the lowest curriculum level trained at (default 0); on --resume, "
                         "recorded as a change")
     t.add_argument("--n-epochs", type=_positive_int, metavar="K",
                    help="PPO epochs per update (default: the task preset, 10); on --resume, recorded as a change")

@@ -68,6 +68,13 @@ class PPOExpertConfig:
     """...and when the mean number of stones reached per training episode is at least this.
     Return alone is met by standing still (tall bonus 2 x 1000 steps): our first humanoid run
     climbed to level 5 in 3.7M steps while reaching 0 stones."""
+    curriculum_floor: int = 0
+    """The lowest level the curriculum trains at (a resume may raise it, ``--curriculum-floor``).
+    Why: with ``adaptive_sampling`` the stones follow the policy's success (~85 % of its best
+    cell's), so the training return stays near ~700 and never meets ``curriculum_threshold``:
+    the walk stayed at level 3 from 44M to 81M steps, its r and tilts (+-12 deg) short of the
+    level-5 ranges (+-20 deg) it is judged at, while adaptive sampling already draws yaw and
+    pitch from their full ranges. The floor trains r and tilts where the expert is judged."""
     normalize_reward: bool = False
     """Train on rewards divided by the running std of the discounted return (SB3 VecNormalize,
     no observation normalisation). The critic then learns V / scale; ``value_scale.json`` holds
@@ -148,6 +155,10 @@ class PPOExpertConfig:
             raise ValueError(f"mirror_coef needs a task with mirror maps (humanoid, pendulum), not {self.task!r}")
         if self.mirror_coef > 0 and self.use_sde:
             raise ValueError("mirror_coef needs use_sde=False (the loss is on a plain Gaussian's mean)")
+        if not 0 <= self.curriculum_floor <= MAX_LEVEL:
+            raise ValueError(f"curriculum_floor must be in 0..{MAX_LEVEL}, got {self.curriculum_floor}")
+        if self.curriculum_floor and not self.curriculum:
+            raise ValueError("curriculum_floor needs the humanoid's curriculum (curriculum=True)")
         if not 0 < self.mirror_fraction <= 1:
             raise ValueError(f"mirror_fraction must be in (0, 1], got {self.mirror_fraction}")
         self.sampling_config()  # validates the adaptive settings
@@ -550,7 +561,8 @@ def _segments_wall(log: list[dict]) -> float:
 
 
 RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_levels", "adaptive_sampling",
-                    "adaptive_normalise", "ent_coef", "mirror_coef", "mirror_fraction", "n_epochs")
+                    "adaptive_normalise", "ent_coef", "mirror_coef", "mirror_fraction", "n_epochs",
+                    "curriculum_floor")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 
@@ -590,6 +602,8 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
     level = 0
     if cfg.curriculum and (out / "curriculum.json").is_file():
         level = int(json.loads((out / "curriculum.json").read_text())["level"])
+    if cfg.curriculum:
+        level = max(level, cfg.curriculum_floor)
     venv = make_vec(cfg, level)
     ckpt = out / "model.zip"
     norm_path = out / "vecnormalize.pkl"
