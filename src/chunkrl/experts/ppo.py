@@ -104,7 +104,9 @@ class PPOExpertConfig:
     random draw, so the loss stays unbiased, with more variance). Why: the mirrored actor pass is
     the update's largest extra cost. Humanoid actor and critic 5 x 256, minibatch 1000, forward +
     backward on 2 threads of an AMD EPYC (AVX2, float32), session 12: 79.6 ms with the loss on
-    the whole minibatch, 60.5 ms on a quarter, 51.6 ms without it."""
+    the whole minibatch, 60.5 ms on a quarter, 51.6 ms without it. The walk's update per 40k
+    steps on that CPU: 32-40 s (10 epochs, whole minibatch), 12.7 s from 81.0M (5 epochs, a
+    quarter), beside a ~5.6 s roll-out: ~0.95k -> ~2.1k env steps/s."""
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
     use_sde: bool = False
