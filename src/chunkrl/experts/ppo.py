@@ -72,7 +72,7 @@ class PPOExpertConfig:
     """The lowest level the curriculum trains at (a resume may raise it, ``--curriculum-floor``).
     Why: with ``adaptive_sampling`` the stones follow the policy's success (~85 % of its best
     cell's), so the training return stays near ~700 and never meets ``curriculum_threshold``:
-    the walk stayed at level 3 from 44M to 81M steps, its r and tilts (+-12 deg) short of the
+    the walk stayed at level 3 from 47.5M to 81.6M steps, its r and tilts (+-12 deg) short of the
     level-5 ranges (+-20 deg) it is judged at, while adaptive sampling already draws yaw and
     pitch from their full ranges. The floor trains r and tilts where the expert is judged."""
     normalize_reward: bool = False
@@ -424,7 +424,7 @@ def _curriculum_callback(out: Path, cfg: PPOExpertConfig):
             level = int(self.training_env.get_attr("curriculum_level")[0])
             stones = np.mean([e.get("stones_reached", 0) for e in buf]) if buf else 0.0
             if (len(buf) >= 20 and np.mean([e["r"] for e in buf]) > cfg.curriculum_threshold
-                    and stones >= cfg.curriculum_min_stones and level < 5):
+                    and stones >= cfg.curriculum_min_stones and level < MAX_LEVEL):
                 level += 1
                 self.training_env.set_attr("curriculum_level", level)
                 self.model.ep_info_buffer.clear()  # judge the new level on its own episodes
