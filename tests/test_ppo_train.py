@@ -437,6 +437,36 @@ def test_a_resume_may_change_the_epochs_per_update(tmp_path):
     assert [int(float(r["train/n_updates"])) for r in rows] == [2 * 5 + 2]
 
 
+def test_a_resume_may_change_the_discount(tmp_path, monkeypatch):
+    """--gamma on --resume: recorded as a change, and every roll-out after the resume discounts
+    with it, both in GAE (the rollout buffer) and in PPO's bootstrap of truncated episodes (the
+    checkpoint's saved gamma gives way in both)."""
+    import json
+    from dataclasses import replace
+
+    from stable_baselines3 import PPO
+
+    from chunkrl.experts.ppo import preset, read_run_config, train_expert
+
+    seen = []
+    collect = PPO.collect_rollouts
+
+    def spy(self, *args, **kwargs):
+        seen.append((self.gamma, self.rollout_buffer.gamma))
+        return collect(self, *args, **kwargs)
+
+    monkeypatch.setattr(PPO, "collect_rollouts", spy)
+    run = tmp_path / "run"
+    cfg = replace(preset("pendulum"), hidden=(16, 16), total_timesteps=2048, n_steps=256, eval_episodes=1, n_epochs=1)
+    assert cfg.gamma == 0.9
+    train_expert(cfg, run, progress=False)  # 4 envs x 256 steps: 2 roll-outs
+    train_expert(cfg, run, resume=True, progress=False, total_timesteps=4096, gamma=0.97)
+    assert seen == [(0.9, 0.9)] * 2 + [(0.97, 0.97)] * 2
+    changed = json.loads((run / "config.json").read_text())["changed"]
+    assert changed[-1]["gamma"] == [0.9, 0.97] and changed[-1]["from_timesteps"] == 2048
+    assert read_run_config(run).gamma == 0.97
+
+
 def test_progress_evaluations_are_logged_on_schedule_and_switched_on_by_a_resume(tmp_path):
     """eval_log.jsonl: deterministic episodes every progress_eval_every steps, the same numbers
     as evaluating that policy's checkpoint afterwards (fixed seeds); a resume may switch it on."""

@@ -40,7 +40,7 @@ def cmd_train_expert(args) -> int:
                        adaptive_sampling=True if args.adaptive_sampling else None,
                        adaptive_normalise=True if args.adaptive_normalise else None, ent_coef=args.ent_coef,
                        mirror_coef=args.mirror_coef, mirror_fraction=args.mirror_fraction,
-                       n_epochs=args.n_epochs, curriculum_floor=args.curriculum_floor)
+                       n_epochs=args.n_epochs, curriculum_floor=args.curriculum_floor, gamma=args.gamma)
     e = ref["expert"]
     print(f"expert {args.task}: mean {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "
           f"{e['episodes']} episodes; reference ({ref['reference_policy']}) {ref['reference']['mean']:.1f}; "
@@ -379,6 +379,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "recorded as a change")
     t.add_argument("--n-epochs", type=_positive_int, metavar="K",
                    help="PPO epochs per update (default: the task preset, 10); on --resume, recorded as a change")
+    t.add_argument("--gamma", type=float, metavar="G",
+                   help="discount factor (default: the task preset, humanoid 0.99); on --resume, recorded as a change")
     t.add_argument("--normalize-reward", action="store_true",
                    help="train on rewards scaled by the running return std (V_o is scaled back on load)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -564,7 +564,7 @@ def _segments_wall(log: list[dict]) -> float:
 
 RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_levels", "adaptive_sampling",
                     "adaptive_normalise", "ent_coef", "mirror_coef", "mirror_fraction", "n_epochs",
-                    "curriculum_floor")
+                    "curriculum_floor", "gamma")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 
@@ -649,6 +649,11 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
         model.policy.mlp_extractor.bf16 = bf16_trunks(cfg)
     # The run's config wins over the values saved in the checkpoint (a resumed run may change them).
     model.target_kl, model.ent_coef, model.n_epochs = cfg.target_kl, cfg.ent_coef, cfg.n_epochs
+    # The discount lives in three places: the truncation bootstrap (PPO.collect_rollouts), GAE
+    # (the rollout buffer) and the return statistics reward normalisation divides by.
+    model.gamma = model.rollout_buffer.gamma = cfg.gamma
+    if cfg.normalize_reward:
+        venv.gamma = cfg.gamma
     if cfg.mirror_coef > 0:
         from chunkrl.envs.mirror import task_mirror
 
