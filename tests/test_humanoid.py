@@ -418,13 +418,17 @@ def test_arrivals_by_foot_sum_over_episodes():
 
 def test_failures_by_step_type_count_the_stone_each_episode_went_for():
     from chunkrl.evaluation.evaluate import EpisodeLog, failures_by_step
-    logs = [EpisodeLog(1.0, 10, 10, 0, True, 2, (0.0, 0.2, -0.3)),  # reached flat and up, fell on a step down
-            EpisodeLog(1.0, 1000, 1000, 0, False, 1, (0.1, 0.0)),  # out of time on its way to a flat stone
-            EpisodeLog(1.0, 5, 5, 0, True, 0, (0.04,))]  # fell before the first (flat: |dz| <= 5 cm)
+    from chunkrl.envs.humanoid_stones.stones import N_FLAT
+    assert N_FLAT == 3  # stones 1 and 2 are the start stones below
+    logs = [EpisodeLog(1.0, 10, 10, 0, True, 4, (0.0, 0.0, 0.0, 0.2, -0.3)),  # start x2, flat, up; fell on a step down
+            EpisodeLog(1.0, 1000, 1000, 0, False, 3, (0.0, 0.0, 0.1, 0.0)),  # out of time on its way to a flat stone
+            EpisodeLog(1.0, 5, 5, 0, True, 0, (0.0,)),  # fell before the first stone, a start stone
+            EpisodeLog(1.0, 9, 9, 0, True, 2, (0.0, 0.0, 0.04))]  # fell on its way to a drawn flat one (<= 5 cm)
     f = failures_by_step(logs)
     assert f["up"] == {"attempts": 2, "failures": 0, "rate": 0.0}
     assert f["down"] == {"attempts": 1, "failures": 1, "rate": 1.0}
     assert f["flat"] == {"attempts": 2, "failures": 1, "rate": 0.5}
+    assert f["start"] == {"attempts": 7, "failures": 1, "rate": 1 / 7}
     from chunkrl.evaluation.evaluate import EvalResult, failures_by_side
     sided = [EpisodeLog(1.0, 10, 10, 0, True, 2, (0.0,) * 3, stone_dy=(-0.2, 0.25, 0.3)),  # fell going left
              EpisodeLog(1.0, 1000, 1000, 0, False, 1, (0.0,) * 2, stone_dy=(-0.2, 0.2))]  # out of time going left

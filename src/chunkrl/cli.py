@@ -80,9 +80,12 @@ def cmd_evaluate(args) -> int:
     print(f"{desc['policy']} [{desc['executor']}]: return {summary['mean']:.2f} +- {summary['stderr']:.2f} "
           f"over {summary['episodes']} episodes{norm}; {summary['control_hz']:.2f} Hz; -> {path}")
     if "fall_rate" in summary:
+        from chunkrl.envs.humanoid_stones.stones import N_FLAT
+
         steps = "; ".join(f"{k} {v['failures']}/{v['attempts']}" for k, v in summary.get("failures_by_step", {}).items())
         print(f"  fall rate {summary['fall_rate']:.2f}, {summary['mean_stones_reached']:.2f} stones per episode, "
-              f"{summary['mean_length']:.0f} steps; failed / attempted stones by step (> 5 cm up, down, flat): {steps}")
+              f"{summary['mean_length']:.0f} steps; failed / attempted stones by step (> 5 cm up, down, flat; start: the "
+              f"fixed flat stones 1-{N_FLAT - 1}): {steps}")
         if "failures_by_side" in summary:
             sides = "; ".join(f"{k} {v['failures']}/{v['attempts']}" for k, v in summary["failures_by_side"].items())
             print(f"  failed / attempted stones by the side of the zig-zag: {sides}")

@@ -65,10 +65,21 @@ def _failures_by(episodes: list[EpisodeLog], deltas: Callable[[EpisodeLog], tupl
 
 
 def failures_by_step(episodes: list[EpisodeLog]) -> dict:
-    """Failures per step type: up / down (height change > 5 cm), flat otherwise."""
-    return _failures_by(episodes, lambda e: e.stone_dz,
-                        lambda dz: np.where(dz > STEP_CLASS_DZ, "up", np.where(dz < -STEP_CLASS_DZ, "down", "flat")),
-                        ("up", "down", "flat"))
+    """Failures per step type: up / down (height change > 5 cm), flat otherwise, of the stones the
+    curriculum level drew; "start": stones 1 .. N_FLAT - 1, flat and untilted at every level.
+
+    Why the start stones apart: at level 5 they are ~2 of the ~5 stones an episode goes for and
+    almost never failed, so counted as "flat" they hid how the drawn flat stones fare (the walk at
+    93.0M, 40 episodes (seeds 20000+): start 0/80 failed, the drawn stones 40/148 whatever their height change,
+    flat ones included)."""
+    from chunkrl.envs.humanoid_stones.stones import N_FLAT  # here: only humanoid logs carry stone_dz
+
+    def classify(dz):
+        kind = np.where(dz > STEP_CLASS_DZ, "up", np.where(dz < -STEP_CLASS_DZ, "down", "flat")).astype(object)
+        kind[:N_FLAT - 1] = "start"  # entry j is stone j + 1
+        return kind
+
+    return _failures_by(episodes, lambda e: e.stone_dz, classify, ("up", "down", "flat", "start"))
 
 
 def failures_by_side(episodes: list[EpisodeLog]) -> dict:
