@@ -364,13 +364,16 @@ def test_stone_slots_recycle_exactly_like_one_body_per_stone():
     for i in range(k - stones.BEHIND, k - stones.BEHIND + stones.N_SLOTS):
         np.testing.assert_array_equal(slots.data.mocap_pos[t.stone_mocap[i % 8]], t.stone_pos[0, i])
         np.testing.assert_array_equal(slots.data.mocap_quat[t.stone_mocap[i % 8]], t.stone_quat[0, i])
-    # arrivals are counted per (yaw, pitch) cell for adaptive sampling (the flat start is not)
+    # outcomes are counted per (yaw, pitch) cell for adaptive sampling (the flat start is not):
+    # reaching stone k passes stone k - 1, so stones N_FLAT..k-2 are passed
     cells = t.cell[0]
-    assert cells[:stones.N_FLAT].tolist() == [-1] * stones.N_FLAT and t.cell_reached.sum() == k - stones.N_FLAT
-    assert np.array_equal(np.bincount(cells[stones.N_FLAT:k], minlength=121), t.cell_reached)
+    assert cells[:stones.N_FLAT].tolist() == [-1] * stones.N_FLAT and t.cell_reached.sum() == k - 1 - stones.N_FLAT
+    assert np.array_equal(np.bincount(cells[stones.N_FLAT:k - 1], minlength=121), t.cell_reached)
     while not slots.step(np.zeros(21))[2]:  # no torques: a fall on the way to the target
         pass
-    assert t.cell_failed.sum() == 1 and t.cell_failed[cells[k]] == 1
+    # ... and a fall fails both stones in flight: the target and the stone stood on
+    assert t.cell_failed.sum() == 2
+    assert np.array_equal(t.cell_failed, np.bincount(cells[[k - 1, k]], minlength=121))
     # past the sequence's end a slot is parked far below, not left behind as a stale stone
     t.target[0] = stones.N_STONES - 2
     mocap, pos, _ = t.recycle(np.array([0]))

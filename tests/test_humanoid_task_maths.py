@@ -92,10 +92,11 @@ def reward_reference(task, st, ph, actions):
     st["since_progress"] = np.where(reached, 0, st["since_progress"] + 1)
     if task.stall_steps is not None:
         fell = fell | (st["since_progress"] >= task.stall_steps)
-    c = st["cell"][rows, st["target"] - reached]
-    np.add.at(st["cell_reached"], c[reached & (c >= 0)], 1)
-    c = st["cell"][rows, st["target"]]
-    np.add.at(st["cell_failed"], c[fell & (c >= 0)], 1)
+    c = st["cell"][rows, np.maximum(st["target"] - 2, 0)]  # reaching k passes k - 1
+    np.add.at(st["cell_reached"], c[reached & (st["target"] >= 2) & (c >= 0)], 1)
+    for back in (0, 1):  # a fall fails the target and the stone stood on
+        c = st["cell"][rows, np.maximum(st["target"] - back, 0)]
+        np.add.at(st["cell_failed"], c[fell & (st["target"] >= back) & (c >= 0)], 1)
     truncated = ~fell & (st["steps"] >= T.MAX_STEPS)
     return np.stack([terms[k] for k in T.TERMS], axis=1), fell, truncated
 

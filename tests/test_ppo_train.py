@@ -591,3 +591,39 @@ def test_bf16_trunks_fall_back_to_float32_where_the_cpu_lacks_bf16(monkeypatch):
     monkeypatch.setattr(allsteps_policy, "native_bf16", lambda: True)
     assert bf16_trunks(cfg) is True
     assert bf16_trunks(replace(cfg, bf16_trunks=False)) is False
+
+
+def test_a_resume_may_aim_adaptive_sampling_at_the_hardest_cells(monkeypatch, tmp_path):
+    """--adaptive-target / --adaptive-sharpness / --no-adaptive-normalise reach train_expert as
+    resume overrides, and such a sampler (target ~0, success scored as is) draws the cell passed
+    least the most, in proportion exp(-sharpness x success)."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from chunkrl.cli import main
+    from chunkrl.envs.humanoid_stones.curriculum import AdaptiveSampler
+    from chunkrl.experts import ppo
+
+    got = {}
+
+    class Called(Exception):
+        pass
+
+    def fake(cfg, out, resume=False, progress=True, total_timesteps=None, **overrides):
+        got.update(resume=resume, **{k: v for k, v in overrides.items() if v is not None})
+        raise Called
+
+    monkeypatch.setattr(ppo, "train_expert", fake)
+    with pytest.raises(Called):
+        main(["train-expert", "--task", "humanoid", "--out", str(tmp_path / "run"), "--resume", "--no-progress",
+              "--no-adaptive-normalise", "--adaptive-target", "0.05", "--adaptive-sharpness", "2"])
+    assert got == dict(resume=True, adaptive_normalise=False, adaptive_target=0.05, adaptive_sharpness=2.0)
+    assert {"adaptive_normalise", "adaptive_target", "adaptive_sharpness"} <= set(ppo.RESUME_OVERRIDES)
+    cfg = replace(ppo.preset("humanoid"), adaptive_sampling=True, adaptive_normalise=False, adaptive_target=0.05,
+                  adaptive_sharpness=2.0)
+    s = AdaptiveSampler(cfg.sampling_config())
+    s.reached[:], s.failed[:] = 799.0, 199.0  # passed (799 + 1) / (998 + 2) = 0.80
+    s.reached[7], s.failed[7] = 149.0, 849.0  # 0.15: a big step up
+    p = s.probs().ravel()
+    assert np.argmax(p) == 7 and p[7] / p[0] == pytest.approx(np.exp(2.0 * (0.80 - 0.15)))

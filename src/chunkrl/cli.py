@@ -38,7 +38,8 @@ def cmd_train_expert(args) -> int:
                        total_timesteps=args.timesteps, progress_eval_every=args.progress_eval_every,
                        progress_eval_levels=tuple(args.progress_eval_levels) if args.progress_eval_levels else None,
                        adaptive_sampling=True if args.adaptive_sampling else None,
-                       adaptive_normalise=True if args.adaptive_normalise else None, ent_coef=args.ent_coef,
+                       adaptive_normalise=args.adaptive_normalise, adaptive_target=args.adaptive_target,
+                       adaptive_sharpness=args.adaptive_sharpness, ent_coef=args.ent_coef,
                        mirror_coef=args.mirror_coef, mirror_fraction=args.mirror_fraction,
                        n_epochs=args.n_epochs, curriculum_floor=args.curriculum_floor, gamma=args.gamma)
     e = ref["expert"]
@@ -366,9 +367,16 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--adaptive-sampling", action="store_true",
                    help="humanoid: draw each stone's (yaw, pitch) cell where the policy succeeds ~85%% of the time "
                         "(envs/humanoid_stones/curriculum.py); r and tilts from the curriculum level")
-    t.add_argument("--adaptive-normalise", action="store_true",
+    t.add_argument("--adaptive-normalise", action=argparse.BooleanOptionalAction, default=None,
                    help="humanoid, adaptive sampling: score each cell by its success over the best cell's "
-                        "(ALLSTEPS's normalised value; the preset's default for new runs)")
+                        "(ALLSTEPS's normalised value; the preset's default for new runs); --no-adaptive-normalise: "
+                        "by the success itself")
+    t.add_argument("--adaptive-target", type=float, metavar="S",
+                   help="humanoid, adaptive sampling: the per-stone success (score) to train at (default 0.85; "
+                        "low: the hardest cells most); on --resume, recorded as a change")
+    t.add_argument("--adaptive-sharpness", type=float, metavar="K",
+                   help="humanoid, adaptive sampling: the softmax slope in |score - target| (default 10); "
+                        "on --resume, recorded as a change")
     t.add_argument("--ent-coef", type=float, metavar="C",
                    help="PPO entropy bonus (default: the task preset); on --resume, recorded as a change")
     t.add_argument("--mirror-coef", type=float, metavar="W",

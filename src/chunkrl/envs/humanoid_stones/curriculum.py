@@ -5,8 +5,9 @@ proportional to softmax(-10 |V - 0.85|), V the critic's value of the state with 
 the stone after next, normalised by the largest |V| over the cells (its code: an 11 x 11
 yaw x pitch grid, re-estimated every PPO update from 5 stone arrivals of a separate
 evaluation env). Ours keeps the rule and the grid but scores a cell by what the training
-episodes did there instead of by the critic: s = the smoothed fraction of the attempts on
-its stones that were reached,
+episodes did there instead of by the critic: s = the smoothed fraction of its stones that
+were *passed*, the robot going on from the stone to touch the next one (a fall fails both
+stones in flight: the one it was going for and the one it stood on),
 
     s_c = (R_c + 1) / (R_c + F_c + 2),   R, F <- decay x R, F + this update's arrivals, falls,
 
@@ -24,6 +25,14 @@ arrival counts need nothing but the episodes already run (~1,000 stones per 40k-
 update at 7 stones per episode, ~9 per cell). Unvisited cells score 0.5 and keep a small
 probability, so the frontier is explored. r and the tilts still come from the
 curriculum level (layouts: ``stones.make_layout(..., cell_probs=...)``).
+
+Why "passed", not "reached" (session 14; sessions 7-13 counted a stone a success once touched
+and charged a fall to the target only): at level 5 the walk (106M steps, 60 episodes, 228
+drawn targets) falls on its way to the next stone 30 times in 37 after stepping *up* more than
+0.3 m, against 6 in 28 after a step within +-0.1 m, because one foot on the high stone
+already counted as success. Touching the big steps up looked as good as any (the per-cell
+"reached" rates were 0.6-0.8 everywhere and the distribution near uniform), and their falls
+were charged to the stones after them.
 """
 
 from __future__ import annotations

@@ -177,16 +177,21 @@ def _reward(actions, act_dof, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots,
             nxt = min(k + 2, N_STONES - 1)
             prev_dist[i] = math.hypot(top[i, nxt, 0] - rx, top[i, nxt, 1] - ry)
             since_progress[i] = 0
-            if cell[i, k] >= 0:
-                cell_reached[cell[i, k]] += 1
+            if k >= 1 and cell[i, k - 1] >= 0:  # touching stone k passes stone k - 1 (curriculum.py)
+                cell_reached[cell[i, k - 1]] += 1
         else:
             prev_dist[i] = dist
             since_progress[i] += 1
         if stall_steps >= 0 and since_progress[i] >= stall_steps and not down:
             down, code = True, 3  # the stall time-out ends like a fall, no extra penalty
-        # outcomes per cell: a fall counts against the stone the episode was going for
-        if down and cell[i, target[i]] >= 0:
-            cell_failed[cell[i, target[i]]] += 1
+        # outcomes per cell: a fall fails both stones in flight, the one the episode was going
+        # for and the one it stood on (not yet passed); curriculum.py, "pass"
+        if down:
+            k = target[i]
+            if cell[i, k] >= 0:
+                cell_failed[cell[i, k]] += 1
+            if k >= 1 and cell[i, k - 1] >= 0:
+                cell_failed[cell[i, k - 1]] += 1
         cause[i] = code
         truncated[i] = not down and steps[i] >= MAX_STEPS
 
