@@ -432,6 +432,16 @@ def test_failures_by_step_type_count_the_stone_each_episode_went_for():
     assert f["down"] == {"attempts": 1, "failures": 1, "rate": 1.0}
     assert f["flat"] == {"attempts": 2, "failures": 1, "rate": 0.5}
     assert f["start"] == {"attempts": 7, "failures": 1, "rate": 1 / 7}
+    # by the step just taken: episode 1 went for stone 4 from flat stone 3 and fell going for stone 5
+    # after the step up onto 4; episode 4 fell going for stone 3 from start stone 2
+    from chunkrl.evaluation.evaluate import failures_by_last_step
+    big = EpisodeLog(1.0, 10, 10, 0, True, 4, (0.0, 0.0, 0.0, 0.35, 0.1))  # fell after a 0.35 m step up
+    g = failures_by_last_step(logs + [big])
+    assert g["up"] == {"attempts": 1, "failures": 1, "rate": 1.0}
+    assert g["big_up"] == {"attempts": 1, "failures": 1, "rate": 1.0}
+    assert g["flat"] == {"attempts": 2, "failures": 0, "rate": 0.0}  # episodes 1 and 5 went on from flat stone 3
+    assert g["down"] == {"attempts": 0, "failures": 0, "rate": None}
+    assert g["start"] == {"attempts": 13, "failures": 2, "rate": 2 / 13}  # 3 + 3 + 1 + 3 + 3: stones 1-3 each
     from chunkrl.evaluation.evaluate import EvalResult, failures_by_side
     sided = [EpisodeLog(1.0, 10, 10, 0, True, 2, (0.0,) * 3, stone_dy=(-0.2, 0.25, 0.3)),  # fell going left
              EpisodeLog(1.0, 1000, 1000, 0, False, 1, (0.0,) * 2, stone_dy=(-0.2, 0.2))]  # out of time going left

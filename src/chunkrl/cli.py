@@ -87,6 +87,9 @@ def cmd_evaluate(args) -> int:
         print(f"  fall rate {summary['fall_rate']:.2f}, {summary['mean_stones_reached']:.2f} stones per episode, "
               f"{summary['mean_length']:.0f} steps; failed / attempted stones by step (> 5 cm up, down, flat; start: the "
               f"fixed flat stones 1-{N_FLAT - 1}): {steps}")
+        if "failures_by_last_step" in summary:
+            last = "; ".join(f"{k} {v['failures']}/{v['attempts']}" for k, v in summary["failures_by_last_step"].items())
+            print(f"  ... by the step just taken, onto the stone stood on (big_up: > 0.3 m): {last}")
         if "failures_by_side" in summary:
             sides = "; ".join(f"{k} {v['failures']}/{v['attempts']}" for k, v in summary["failures_by_side"].items())
             print(f"  failed / attempted stones by the side of the zig-zag: {sides}")

@@ -41,6 +41,7 @@ class EpisodeLog:
 
 FEET = ("right", "left", "both")  # EpisodeLog.arrivals order; the humanoid env's info["arrived_with"]
 STEP_CLASS_DZ = 0.05  # m: a step up / down is a height change of more than this
+BIG_STEP_DZ = 0.3  # m: a big step up (level 5 draws up to ~0.5 m: 0.8 m at 40 deg)
 
 
 def _failures_by(episodes: list[EpisodeLog], deltas: Callable[[EpisodeLog], tuple | None],
@@ -80,6 +81,28 @@ def failures_by_step(episodes: list[EpisodeLog]) -> dict:
         return kind
 
     return _failures_by(episodes, lambda e: e.stone_dz, classify, ("up", "down", "flat", "start"))
+
+
+def failures_by_last_step(episodes: list[EpisodeLog]) -> dict:
+    """Failures per kind of the step just taken, onto the stone stood on when going for the next:
+    "big_up" (> 0.3 m up), "up", "down" (> 5 cm), "flat"; "start": going from stone 0 or a start
+    stone, flat and fixed at every level.
+
+    Why: ``failures_by_step`` charges a fall to the stone the episode was going for, but one
+    foot on a high stone already advances the target. At level 5 the walk (106M steps, 60
+    episodes, seeds 20000+, 228 drawn targets) failed 30 of 37 times after a step up of more than
+    0.3 m and 6 of 28 after a step within +-0.1 m, while the stones it went for failed 0.18-0.33
+    whatever their own height change: most falls are failures to get on and off a high stone."""
+    from chunkrl.envs.humanoid_stones.stones import N_FLAT
+
+    def classify(dz):
+        prev = np.concatenate([[0.0], dz[:-1]])  # entry j is stone j + 1; it is left from stone j
+        kind = np.where(prev > BIG_STEP_DZ, "big_up", np.where(prev > STEP_CLASS_DZ, "up", np.where(
+            prev < -STEP_CLASS_DZ, "down", "flat"))).astype(object)
+        kind[:N_FLAT] = "start"
+        return kind
+
+    return _failures_by(episodes, lambda e: e.stone_dz, classify, ("big_up", "up", "down", "flat", "start"))
 
 
 def failures_by_side(episodes: list[EpisodeLog]) -> dict:
@@ -136,6 +159,7 @@ class EvalResult:
             out["fall_rate"] = out["terminations"] / len(self.episodes)
         if any(e.stone_dz is not None for e in self.episodes):
             out["failures_by_step"] = failures_by_step(self.episodes)
+            out["failures_by_last_step"] = failures_by_last_step(self.episodes)
         if any(e.stone_dy is not None for e in self.episodes):
             out["failures_by_side"] = failures_by_side(self.episodes)
         if any(e.fall_cause is not None for e in self.episodes):
