@@ -563,8 +563,8 @@ def _segments_wall(log: list[dict]) -> float:
 
 
 RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_levels", "adaptive_sampling",
-                    "adaptive_normalise", "adaptive_target", "adaptive_sharpness", "ent_coef", "mirror_coef", "mirror_fraction", "n_epochs",
-                    "curriculum_floor", "gamma")
+                    "adaptive_normalise", "adaptive_target", "adaptive_sharpness", "ent_coef", "mirror_coef",
+                    "mirror_fraction", "n_epochs", "curriculum_floor", "gamma")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 

@@ -9,7 +9,7 @@ episodes did there instead of by the critic: s = the smoothed fraction of its st
 were *passed*, the robot going on from the stone to touch the next one (a fall fails both
 stones in flight: the one it was going for and the one it stood on),
 
-    s_c = (R_c + 1) / (R_c + F_c + 2),   R, F <- decay x R, F + this update's arrivals, falls,
+    s_c = (R_c + 1) / (R_c + F_c + 2),   R, F <- decay x R, F + this update's passes, falls,
 
 and p_c = softmax(-sharpness |s_c / max_c' s_c' - target|) (``normalise``, as ALLSTEPS divides V by
 its largest value over the cells; without it, p_c uses s_c itself). Why normalise (session 7):
@@ -21,7 +21,7 @@ to the best cell, 0.85 falls on the cells the policy reaches ~15 % less often th
 the big steps up and down. Why not the critic: a counterfactual stone
 after next needs the root-frame observation rebuilt per cell for every probed state, and
 the critic's value of a 1000-step episode mostly counts tall bonuses, not this one step;
-arrival counts need nothing but the episodes already run (~1,000 stones per 40k-step
+pass and fall counts need nothing but the episodes already run (~1,000 stones per 40k-step
 update at 7 stones per episode, ~9 per cell). Unvisited cells score 0.5 and keep a small
 probability, so the frontier is explored. r and the tilts still come from the
 curriculum level (layouts: ``stones.make_layout(..., cell_probs=...)``).
@@ -30,9 +30,11 @@ Why "passed", not "reached" (session 14; sessions 7-13 counted a stone a success
 and charged a fall to the target only): at level 5 the walk (106M steps, 60 episodes, 228
 drawn targets) falls on its way to the next stone 30 times in 37 after stepping *up* more than
 0.3 m, against 6 in 28 after a step within +-0.1 m, because one foot on the high stone
-already counted as success. Touching the big steps up looked as good as any (the per-cell
-"reached" rates were 0.6-0.8 everywhere and the distribution near uniform), and their falls
-were charged to the stones after them.
+already counted as success. Touching the big steps up looked nearly as good as any (at 106M
+the per-cell "reached" rates were 0.6-0.8 in all but the +40 deg pitch bin, 0.3-0.7 there, and
+the distribution's pitch marginal within 0.8-1.2 of uniform), and their falls were charged to
+the stones after them. Passed, the pitch bins (-40 .. +40 deg) read 0.45 .. 0.55, then 0.32,
+0.11, 0.02 for the three steepest up (116.8M).
 """
 
 from __future__ import annotations
@@ -62,7 +64,8 @@ class AdaptiveSamplingConfig:
 
 @dataclass
 class AdaptiveSampler:
-    """Smoothed per-cell arrival and fall counts -> the (GRID, GRID) cell distribution."""
+    """Smoothed per-cell pass and fall counts (``reached``: the stones passed) -> the (GRID, GRID)
+    cell distribution."""
 
     config: AdaptiveSamplingConfig = field(default_factory=AdaptiveSamplingConfig)
     reached: np.ndarray = field(default_factory=lambda: np.zeros(GRID * GRID))
