@@ -83,16 +83,18 @@ def cmd_evaluate(args) -> int:
     if "fall_rate" in summary:
         from chunkrl.envs.humanoid_stones.stones import N_FLAT
 
-        steps = "; ".join(f"{k} {v['failures']}/{v['attempts']}" for k, v in summary.get("failures_by_step", {}).items())
+        def failed(by: dict) -> str:  # "kind failures/attempts; ..." of a failures_by_* table
+            return "; ".join(f"{k} {v['failures']}/{v['attempts']}" for k, v in by.items())
+
+        steps = failed(summary.get("failures_by_step", {}))
         print(f"  fall rate {summary['fall_rate']:.2f}, {summary['mean_stones_reached']:.2f} stones per episode, "
               f"{summary['mean_length']:.0f} steps; failed / attempted stones by step (> 5 cm up, down, flat; start: the "
               f"fixed flat stones 1-{N_FLAT - 1}): {steps}")
         if "failures_by_last_step" in summary:
-            last = "; ".join(f"{k} {v['failures']}/{v['attempts']}" for k, v in summary["failures_by_last_step"].items())
-            print(f"  ... by the step just taken, onto the stone stood on (big_up: > 0.3 m): {last}")
+            print(f"  ... by the step just taken, onto the stone stood on (big_up: > 0.3 m): "
+                  f"{failed(summary['failures_by_last_step'])}")
         if "failures_by_side" in summary:
-            sides = "; ".join(f"{k} {v['failures']}/{v['attempts']}" for k, v in summary["failures_by_side"].items())
-            print(f"  failed / attempted stones by the side of the zig-zag: {sides}")
+            print(f"  failed / attempted stones by the side of the zig-zag: {failed(summary['failures_by_side'])}")
         if "falls_by_cause" in summary:
             causes = "; ".join(f"{k} {v['falls']} ({v['touched_target']} after touching the target)"
                                for k, v in summary["falls_by_cause"].items())
