@@ -33,10 +33,12 @@ def test_partner_names():
     assert partner("abdomen_z") == "abdomen_z"
 
 
-@pytest.mark.parametrize("level", [1, 5])
-def test_mirrored_state_gives_mirrored_observation_and_trajectory(level):
-    a_env, b_env = HumanoidStonesEnv(curriculum_level=level), HumanoidStonesEnv(curriculum_level=level)
-    mirror = humanoid_mirror(a_env.model)
+@pytest.mark.parametrize("level,behind", [(1, False), (5, False), (5, True)])
+def test_mirrored_state_gives_mirrored_observation_and_trajectory(level, behind):
+    a_env = HumanoidStonesEnv(curriculum_level=level, observe_behind=behind)
+    b_env = HumanoidStonesEnv(curriculum_level=level, observe_behind=behind)
+    mirror = humanoid_mirror(a_env.model, observe_behind=behind)
+    assert mirror.obs_perm.shape == a_env.observation_space.shape
     rng = np.random.default_rng(level)
     obs, _ = a_env.reset(seed=3)
     b_env.reset(seed=3)

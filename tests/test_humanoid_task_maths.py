@@ -45,8 +45,10 @@ def observe_reference(task, st, ph):
     robot = np.concatenate([ph["height"][:, None], vel, ph["ang"][:, :2], ph["scaled"],
                             0.1 * ph["qvel"][:, task.vadr], ph["touch"].astype(float)], axis=1)
     parts = [np.clip(robot, -5.0, 5.0)]
-    for k in range(T.OBS_TARGETS):
-        i = np.minimum(st["target"] + k, N_STONES - 1)
+    stones = [np.minimum(st["target"] + k, N_STONES - 1) for k in range(T.OBS_TARGETS)]
+    if task.observe_behind:  # the later version's extra stone, appended
+        stones.append(st["target"] - 1)
+    for i in stones:
         d = st["top"][rows, i] - ph["root"]
         dist = np.hypot(d[:, 0], d[:, 1])
         angle = np.arctan2(d[:, 1], d[:, 0]) - yaw
@@ -101,10 +103,11 @@ def reward_reference(task, st, ph, actions):
     return np.stack([terms[k] for k in T.TERMS], axis=1), fell, truncated
 
 
-@pytest.mark.parametrize("level", [1, 5])
-def test_compiled_task_maths_match_the_numpy_rules(level):
+@pytest.mark.parametrize("level,behind", [(1, False), (5, False), (5, True)])
+def test_compiled_task_maths_match_the_numpy_rules(level, behind):
     n = 24
-    venv = HumanoidStonesVecEnv(n, seed=3, curriculum_level=level, stall_steps=60)
+    venv = HumanoidStonesVecEnv(n, seed=3, curriculum_level=level, stall_steps=60, observe_behind=behind)
+    assert venv.observation_space.shape == ((T.OBS_DIM_BEHIND if behind else T.OBS_DIM),)
     venv.task.cell_probs = np.full((GRID, GRID), 1.0 / GRID ** 2) if level == 5 else None
     task, physics = venv.task, venv.physics
     venv.reset()
@@ -139,3 +142,25 @@ def test_compiled_task_maths_match_the_numpy_rules(level):
             full = observe_reference(task, {k: getattr(task, k) for k in FIELDS}, readings(task, physics))
             np.testing.assert_array_equal(task.observe(physics, rows), full[rows])
     assert falls > 10 and arrivals > 0  # the comparison covered ends of episodes and step bonuses
+
+
+def test_the_stone_behind_is_the_one_stood_on_then_the_one_just_touched():
+    """65 values: the 60 of the paper version unchanged, then the stone behind the target. At a
+    reset that is stone 0 under the feet (straight below the root); once the target advances, it
+    is the stone just touched (the old target)."""
+    from chunkrl.envs.humanoid_stones.env import HumanoidStonesEnv
+
+    paper, later = HumanoidStonesEnv(curriculum_level=5), HumanoidStonesEnv(curriculum_level=5, observe_behind=True)
+    assert later.observation_space.shape == (T.OBS_DIM_BEHIND,) and T.OBS_DIM_BEHIND == T.OBS_DIM + 5
+    o60, _ = paper.reset(seed=7)
+    o65, _ = later.reset(seed=7)
+    np.testing.assert_array_equal(o65[:T.OBS_DIM], o60)
+    root = later.root_pos
+    assert o65[T.OBS_DIM:T.OBS_DIM + 2] == pytest.approx([0.0, 0.0], abs=0.02)  # below the root
+    assert o65[T.OBS_DIM + 2] == pytest.approx(later.stone_tops[0, 2] - root[2])
+    # the target advances (as after 2 steps of contact): the old target's values move behind
+    before = later.task.observe(later.physics)[0]
+    later.task.target[0] += 1
+    after = later.task.observe(later.physics)[0]
+    np.testing.assert_array_equal(after[T.OBS_DIM:], before[T.OBS_ROBOT:T.OBS_ROBOT + 5])
+    np.testing.assert_array_equal(after[T.OBS_ROBOT:T.OBS_ROBOT + 5], before[T.OBS_ROBOT + 5:T.OBS_ROBOT + 10])

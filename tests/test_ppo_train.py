@@ -627,3 +627,75 @@ def test_a_resume_may_aim_adaptive_sampling_at_the_hardest_cells(monkeypatch, tm
     s.reached[7], s.failed[7] = 149.0, 849.0  # 0.15: a big step up
     p = s.probs().ravel()
     assert np.argmax(p) == 7 and p[7] / p[0] == pytest.approx(np.exp(2.0 * (0.80 - 0.15)))
+
+
+def test_a_resume_may_widen_the_observation_to_the_stone_behind(monkeypatch, tmp_path):
+    """--observe-behind on --resume of a 60-value run: the checkpoint's input layers get zero
+    columns (actions and values unchanged whatever the 5 new values), the run goes on observing
+    65 values with the 65-value mirror maps, the change is recorded, and it cannot be undone."""
+    from dataclasses import replace
+
+    import numpy as np
+    import torch
+    from stable_baselines3 import PPO
+
+    from chunkrl.cli import main
+    from chunkrl.envs.humanoid_stones.task import OBS_DIM, OBS_DIM_BEHIND
+    from chunkrl.errors import ChunkRLError
+    from chunkrl.experts import ppo
+
+    run = tmp_path / "run"
+    cfg = replace(ppo.preset("humanoid"), hidden=(16,) * 5, n_envs=2, n_steps=64, batch_size=64, n_epochs=1,
+                  total_timesteps=128, checkpoint_every=128, eval_episodes=1, progress_eval_every=0, bf16_trunks=False,
+                  mirror_coef=4.0)
+    ppo.train_expert(cfg, run, progress=False)
+    before = PPO.load(run / "model.zip", device="cpu")
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(8, OBS_DIM)).astype(np.float32)
+    wide = np.concatenate([obs, rng.normal(size=(8, 5)).astype(np.float32)], axis=1)
+    copy = tmp_path / "copy.zip"
+    copy.write_bytes((run / "model.zip").read_bytes())
+    from chunkrl.envs.humanoid_stones.env import HumanoidStonesEnv
+
+    ppo.widen_observation(copy, HumanoidStonesEnv(observe_behind=True).observation_space)
+    widened = PPO.load(copy, device="cpu")
+    assert widened.observation_space.shape == (OBS_DIM_BEHIND,)
+    np.testing.assert_allclose(widened.predict(wide, deterministic=True)[0], before.predict(obs, deterministic=True)[0],
+                               atol=1e-6)
+    with torch.no_grad():
+        np.testing.assert_allclose(widened.policy.predict_values(torch.as_tensor(wide)).numpy(),
+                                   before.policy.predict_values(torch.as_tensor(obs)).numpy(), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ChunkRLError, match="cannot widen"):
+        ppo.widen_observation(copy, HumanoidStonesEnv().observation_space)
+
+    ppo.train_expert(cfg, run, resume=True, progress=False, total_timesteps=256, observe_behind=True)
+    assert ppo.read_run_config(run).observe_behind
+    assert json.loads((run / "config.json").read_text())["changed"][-1]["observe_behind"] == [False, True]
+    after = PPO.load(run / "model.zip", device="cpu")
+    assert after.observation_space.shape == (OBS_DIM_BEHIND,) and after.num_timesteps == 256
+    first = after.policy.mlp_extractor.policy_net[0].weight.detach()
+    assert first.shape[1] == OBS_DIM_BEHIND and first[:, OBS_DIM:].abs().max() > 0  # the new inputs learnt
+    ref = json.loads((run / "reference.json").read_text())  # evaluated on the 65-value env
+    assert ref["expert"]["episodes"] == 1
+    with pytest.raises(ChunkRLError, match="cannot stop observing"):
+        ppo.train_expert(cfg, run, resume=True, progress=False, total_timesteps=384, observe_behind=False)
+    with pytest.raises(ValueError, match="humanoid setting"):
+        replace(ppo.preset("pendulum"), observe_behind=True)
+    # `chunkrl evaluate --policy` builds the env the policy observes (65 values)
+    assert main(["evaluate", "--task", "humanoid", "--policy", str(run / "model.zip"), "--level", "5",
+                 "--episodes", "1", "--out", str(tmp_path / "eval")]) == 0
+    assert json.loads((tmp_path / "eval" / "eval.json").read_text())["episodes"] == 1
+
+    got = {}
+
+    class Called(Exception):
+        pass
+
+    def fake(cfg, out, resume=False, progress=True, total_timesteps=None, **overrides):
+        got.update({k: v for k, v in overrides.items() if v is not None})
+        raise Called
+
+    monkeypatch.setattr(ppo, "train_expert", fake)
+    with pytest.raises(Called):
+        main(["train-expert", "--task", "humanoid", "--out", str(run), "--resume", "--observe-behind"])
+    assert got.get("observe_behind") is True and "observe_behind" in ppo.RESUME_OVERRIDES

@@ -41,7 +41,8 @@ def cmd_train_expert(args) -> int:
                        adaptive_normalise=args.adaptive_normalise, adaptive_target=args.adaptive_target,
                        adaptive_sharpness=args.adaptive_sharpness, ent_coef=args.ent_coef,
                        mirror_coef=args.mirror_coef, mirror_fraction=args.mirror_fraction,
-                       n_epochs=args.n_epochs, curriculum_floor=args.curriculum_floor, gamma=args.gamma)
+                       n_epochs=args.n_epochs, curriculum_floor=args.curriculum_floor, gamma=args.gamma,
+                       observe_behind=True if args.observe_behind else None)
     e = ref["expert"]
     print(f"expert {args.task}: mean {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "
           f"{e['episodes']} episodes; reference ({ref['reference_policy']}) {ref['reference']['mean']:.1f}; "
@@ -68,7 +69,7 @@ def cmd_evaluate(args) -> int:
     from chunkrl.evaluation.evaluate import run_episodes, write_eval
     from chunkrl.runtime.build import build_executor
 
-    env = make_env(args.task, env_id=args.env_id, **_level_kwargs(args))
+    env = make_env(args.task, env_id=args.env_id, **_level_kwargs(args), **_policy_env_kwargs(args))
     executor, desc = build_executor(args, env)
     result = run_episodes(env, executor, args.episodes, args.seed)
     reference = _reference_or_none(args.task, desc.get("expert"))
@@ -107,6 +108,13 @@ def cmd_evaluate(args) -> int:
                   f"both feet {feet['both']}; consecutive one-foot arrivals that changed foot: "
                   f"{alt['alternating']} of {alt['pairs']}{rate}")
     return 0
+
+
+def _policy_env_kwargs(args) -> dict:
+    """The env settings --policy was trained with (the humanoid's 65-value observation)."""
+    from chunkrl.runtime.build import policy_env_kwargs
+
+    return policy_env_kwargs(args.task, Path(args.policy) if args.policy else None)
 
 
 def _level_kwargs(args) -> dict:
@@ -288,7 +296,8 @@ def cmd_render(args) -> int:
         raise ChunkRLError(f"--out must end in .png (filmstrip) or .mp4, got {out.name}")
     if out.exists():
         raise ChunkRLError(f"{out} exists; choose another --out")
-    env = make_env(args.task, env_id=args.env_id, render_mode="rgb_array", **_level_kwargs(args))
+    env = make_env(args.task, env_id=args.env_id, render_mode="rgb_array", **_level_kwargs(args),
+                   **_policy_env_kwargs(args))
     executor, desc = build_executor(args, env)
     frames = record_frames(env, executor, args.steps, args.seed, every=args.every, last=args.last)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -382,6 +391,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--adaptive-sharpness", type=float, metavar="K",
                    help="humanoid, adaptive sampling: the softmax slope in |score - target| (default 10); "
                         "on --resume, recorded as a change")
+    t.add_argument("--observe-behind", action="store_true",
+                   help="humanoid: observe the stone behind the target too (65 values, the later ALLSTEPS "
+                        "observation); on --resume of a 60-value run its input layers are widened by zero weights")
     t.add_argument("--ent-coef", type=float, metavar="C",
                    help="PPO entropy bonus (default: the task preset); on --resume, recorded as a change")
     t.add_argument("--mirror-coef", type=float, metavar="W",

@@ -36,13 +36,14 @@ def _like(sign: np.ndarray, x):
     return torch.as_tensor(sign, dtype=x.dtype, device=x.device)
 
 
-def task_mirror(task: str) -> Mirror:
-    """The mirror maps of a task chunkrl ships that has a left-right (or sign) symmetry."""
+def task_mirror(task: str, observe_behind: bool = False) -> Mirror:
+    """The mirror maps of a task chunkrl ships that has a left-right (or sign) symmetry
+    (``observe_behind``: the humanoid's 65-value observation)."""
     if task == "humanoid":
         from chunkrl.envs.humanoid_stones.env import XML, load_model
         from chunkrl.envs.humanoid_stones.mirror import humanoid_mirror
 
-        return humanoid_mirror(load_model(XML))
+        return humanoid_mirror(load_model(XML), observe_behind)
     if task == "pendulum":  # theta -> -theta: obs (cos, sin, thetadot) -> (cos, -sin, -thetadot), torque -> -torque
         return Mirror(np.arange(3), np.array([1.0, -1.0, -1.0]), np.arange(1), np.array([-1.0]))
     raise ChunkRLError(f"no mirror maps for task {task!r} (known: humanoid, pendulum)")

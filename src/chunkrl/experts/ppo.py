@@ -135,6 +135,10 @@ class PPOExpertConfig:
     """Adaptive sampling scores a cell by its success over the best cell's (curriculum.py, why);
     False, the success itself, is what runs configured before this field meant (the humanoid
     preset sets True)."""
+    observe_behind: bool = False
+    """Humanoid: observe the stone behind the target too (65 values, task.py OBS_DIM_BEHIND). A
+    resumed 60-value run switched on gets its first layers widened by zero columns
+    (``widen_observation``), so it acts as before until it learns to use them."""
 
     def __post_init__(self):
         if self.actor not in ("mlp", "allsteps"):
@@ -163,7 +167,13 @@ class PPOExpertConfig:
             raise ValueError("curriculum_floor needs the humanoid's curriculum (curriculum=True)")
         if not 0 < self.mirror_fraction <= 1:
             raise ValueError(f"mirror_fraction must be in (0, 1], got {self.mirror_fraction}")
+        if self.observe_behind and self.task != "humanoid":
+            raise ValueError(f"observe_behind is a humanoid setting, not {self.task!r}'s")
         self.sampling_config()  # validates the adaptive settings
+
+    def env_kwargs(self) -> dict:
+        """The task env's settings this run trains and evaluates with (make_env's kwargs)."""
+        return {"observe_behind": True} if self.observe_behind else {}
 
     def sampling_config(self):
         from chunkrl.envs.humanoid_stones.curriculum import AdaptiveSamplingConfig
@@ -301,7 +311,7 @@ def progress_eval(model, cfg: PPOExpertConfig, level: int | None) -> dict:
     from chunkrl.evaluation.evaluate import run_episodes
     from chunkrl.runtime.executors import SingleStepExecutor
 
-    env = make_env(cfg.task, **({} if level is None else {"curriculum_level": level}))
+    env = make_env(cfg.task, **cfg.env_kwargs(), **({} if level is None else {"curriculum_level": level}))
     ext = model.policy.mlp_extractor
     bf16 = bool(getattr(ext, "bf16", False))
     if bf16:
@@ -461,7 +471,7 @@ def make_vec(cfg: PPOExpertConfig, level: int = 0):
         from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
 
         return VecMonitor(HumanoidStonesVecEnv(cfg.n_envs, seed=cfg.seed, curriculum_level=level,
-                                               stall_steps=cfg.stall_steps),
+                                               stall_steps=cfg.stall_steps, observe_behind=cfg.observe_behind),
                           info_keywords=("stones_reached",))
     from stable_baselines3.common.env_util import make_vec_env
 
@@ -481,14 +491,14 @@ def export_networks(model, out: Path, cfg: PPOExpertConfig) -> None:
     save_module(critic, out / "critic.safetensors", {**meta, "role": "critic V_o"})
 
 
-def write_reference(out: Path, task: str, episodes: int, seed: int = 10_000) -> dict:
+def write_reference(out: Path, task: str, episodes: int, seed: int = 10_000, env_kwargs: dict | None = None) -> dict:
     """Evaluate the trained expert and the uniform-random reference policy (SPEC §7)."""
     from chunkrl.evaluation.evaluate import random_executor, run_episodes
     from chunkrl.experts.expert import load_expert
     from chunkrl.nets import atomic_write_json
     from chunkrl.runtime.executors import SingleStepExecutor
 
-    env = make_env(task)
+    env = make_env(task, **(env_kwargs or {}))
     expert = load_expert(out, env)
     exp = run_episodes(env, SingleStepExecutor(expert.act), episodes, seed).stats
     ref = run_episodes(env, random_executor(env, seed), episodes, seed).stats
@@ -539,7 +549,7 @@ def ship_run(run: Path, dest: Path, episodes: int) -> dict:
         for name in ("config.json", "curriculum.json", "train_log.jsonl"):
             if (run / name).is_file():
                 shutil.copy2(run / name, tmp / name)
-        ref = write_reference(tmp, cfg.task, episodes)
+        ref = write_reference(tmp, cfg.task, episodes, env_kwargs=cfg.env_kwargs())
         log = [json.loads(x) for x in (run / "train_log.jsonl").read_text().splitlines()] \
             if (run / "train_log.jsonl").is_file() else []
         level = json.loads((run / "curriculum.json").read_text())["level"] if (run / "curriculum.json").is_file() else None
@@ -549,6 +559,46 @@ def ship_run(run: Path, dest: Path, episodes: int) -> dict:
             "curriculum_level": level, "train_segments_wall_s": _segments_wall(log),
             "checkpoint_mtime": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(ckpt.stat().st_mtime))})
     return ref
+
+
+FIRST_LAYERS = ("mlp_extractor.policy_net.0.weight", "mlp_extractor.value_net.0.weight")
+"""The actor's and the critic's input layers (SB3's MlpExtractor and AllstepsExtractor alike)."""
+
+
+def widen_observation(ckpt: Path, space) -> None:
+    """Rewrite checkpoint ``ckpt`` (atomically) for a longer observation ``space`` whose first
+    values are the old observation: each input layer gets zero weights for the new inputs (and
+    zero Adam moments), so the policy and the critic compute what they did, and the new inputs
+    start to count as the gradient finds them useful (net2net's function-preserving widening,
+    Chen et al. 2016, applied to the inputs)."""
+    from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_file
+
+    data, params, variables = load_from_zip_file(ckpt, device="cpu")
+    old, new = int(data["observation_space"].shape[0]), int(space.shape[0])
+    if new <= old:
+        raise ChunkRLError(f"{ckpt} observes {old} values; cannot widen it to {new}")
+    state, opt = params["policy"], params["policy.optimizer"]
+    names = list(state)  # the policy's parameters, in the optimizer's order (it has no buffers)
+    ids = opt["param_groups"][0]["params"]
+    if len(opt["param_groups"]) != 1 or len(ids) != len(names):
+        raise ChunkRLError(f"{ckpt}: {len(names)} parameters but an optimizer over {len(ids)}; not widened")
+    for name in FIRST_LAYERS:
+        w = state[name]
+        if w.ndim != 2 or w.shape[1] != old:
+            raise ChunkRLError(f"{ckpt}: {name} has shape {tuple(w.shape)}, expected (*, {old})")
+        pad = lambda x: torch.cat([x, x.new_zeros(x.shape[0], new - old)], dim=1)
+        state[name] = pad(w)
+        moments = opt["state"].get(ids[names.index(name)], {})
+        for key in ("exp_avg", "exp_avg_sq"):
+            if key in moments:
+                if moments[key].shape != w.shape:
+                    raise ChunkRLError(f"{ckpt}: the optimizer's {key} of {name} is not shaped like it")
+                moments[key] = pad(moments[key])
+    data["observation_space"] = space
+    data.pop("_last_obs", None)  # an old-shaped observation; learn() resets the env for a new one
+    tmp = ckpt.with_name(ckpt.stem + ".tmp.zip")
+    save_to_zip_file(tmp, data=data, params=params, pytorch_variables=variables)
+    os.replace(tmp, ckpt)
 
 
 def _segments_wall(log: list[dict]) -> float:
@@ -564,7 +614,7 @@ def _segments_wall(log: list[dict]) -> float:
 
 RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_levels", "adaptive_sampling",
                     "adaptive_normalise", "adaptive_target", "adaptive_sharpness", "ent_coef", "mirror_coef",
-                    "mirror_fraction", "n_epochs", "curriculum_floor", "gamma")
+                    "mirror_fraction", "n_epochs", "curriculum_floor", "gamma", "observe_behind")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 
@@ -618,6 +668,10 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
             venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=cfg.gamma)
     algo = MirrorPPO if cfg.mirror_coef > 0 else PPO  # one checkpoint format: either loads the other's
     if resuming and ckpt.is_file():
+        if "observe_behind" in changes:
+            if not cfg.observe_behind:
+                raise ChunkRLError(f"{out} observes the stone behind; a resumed run cannot stop observing it")
+            widen_observation(ckpt, venv.observation_space)
         try:
             model = algo.load(ckpt, env=venv, device="cpu")
         except Exception as exc:
@@ -657,7 +711,7 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
     if cfg.mirror_coef > 0:
         from chunkrl.envs.mirror import task_mirror
 
-        model.mirror, model.mirror_coef = task_mirror(cfg.task), cfg.mirror_coef
+        model.mirror, model.mirror_coef = task_mirror(cfg.task, cfg.observe_behind), cfg.mirror_coef
         model.mirror_fraction = cfg.mirror_fraction
     if cfg.fused_adam:  # run-time too: SB3 rebuilds the optimizer from its saved kwargs on load
         for group in model.policy.optimizer.param_groups:
@@ -679,7 +733,7 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
     if cfg.normalize_reward:
         _save_normalizer(model.get_env(), out)
     export_networks(model, out, cfg)
-    ref = write_reference(out, cfg.task, cfg.eval_episodes)
+    ref = write_reference(out, cfg.task, cfg.eval_episodes, env_kwargs=cfg.env_kwargs())
     ref["train"] = {"timesteps": int(model.num_timesteps), "wall_s_this_segment": wall,
                     "steps_per_s_this_segment": remaining / wall if remaining > 0 and wall > 0 else None}
     from chunkrl.nets import atomic_write_json

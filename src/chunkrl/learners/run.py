@@ -45,7 +45,10 @@ def run_distill(cfg: DistillConfig | None, out: Path, task: str | None, env_id: 
     elif cfg is None or expert_path is None:
         raise ChunkRLError(f"{out} holds no distill run to resume")
     final_episodes = final_episodes or 100
-    env_factory = lambda: make_env(task, env_id=env_id)
+    from chunkrl.runtime.build import policy_env_kwargs
+
+    kwargs = policy_env_kwargs(task, expert_path)  # a 65-value humanoid expert: its observation
+    env_factory = lambda: make_env(task, env_id=env_id, **kwargs)
     env = env_factory()
     expert = load_expert(expert_path, env)
     if not resuming:

@@ -15,6 +15,31 @@ def is_chunk_policy_dir(path: Path) -> bool:
     return Path(path).is_dir() and (Path(path) / "policy.safetensors").is_file()
 
 
+def policy_obs_dim(path: Path) -> int:
+    """How many values the policy at ``path`` observes: an exported bundle, a chunk-policy
+    directory, an expert directory or an SB3 ``.zip``."""
+    from chunkrl.experts.expert import load_expert
+    from chunkrl.policies.chunk_policy import ChunkPolicy
+
+    path = Path(path)
+    if (path / "manifest.json").is_file():
+        return int(json.loads((path / "manifest.json").read_text())["obs_dim"])
+    if is_chunk_policy_dir(path):
+        return ChunkPolicy.load(path).obs_dim
+    return load_expert(path).obs_dim
+
+
+def policy_env_kwargs(task: str | None, policy: Path | None) -> dict:
+    """The task env's settings that give ``policy`` the observation it was trained on: the
+    humanoid's 65-value observation (the stone behind the target) for a 65-value policy; {} else
+    (the task's default env, and a mismatch is reported where the policy is loaded)."""
+    if task != "humanoid" or policy is None or not Path(policy).exists():
+        return {}
+    from chunkrl.envs.humanoid_stones.task import OBS_DIM_BEHIND
+
+    return {"observe_behind": True} if policy_obs_dim(Path(policy)) == OBS_DIM_BEHIND else {}
+
+
 def expert_path_for(args, chunk_dir: Path | None) -> Path:
     """The single-step expert: --expert, else the one a chunk policy was distilled from, else shipped."""
     from chunkrl.shipped import shipped_expert_dir

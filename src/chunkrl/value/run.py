@@ -21,7 +21,10 @@ from chunkrl.value.chunked_value import ChunkedValue, ChunkedValueConfig, collec
 def run_fit_value(policy_dir: Path, out: Path, task, env_id, expert_path: Path, cfg: ChunkedValueConfig) -> dict:
     out = Path(out)
     prepare_out(out)
-    env = make_env(task, env_id=env_id)
+    from chunkrl.runtime.build import policy_env_kwargs
+
+    kwargs = policy_env_kwargs(task, policy_dir)  # a 65-value humanoid policy: its observation
+    env = make_env(task, env_id=env_id, **kwargs)
     policy = ChunkPolicy.load(policy_dir)
     expert = load_expert(expert_path, env)
     if not expert.has_value:
@@ -30,7 +33,7 @@ def run_fit_value(policy_dir: Path, out: Path, task, env_id, expert_path: Path, 
         from chunkrl.experts.value_fit import ValueFitConfig, fit_value, save_value
 
         vcfg = ValueFitConfig(gamma=expert.gamma)
-        net = fit_value(expert, make_env(task, env_id=env_id), vcfg, np.random.default_rng(cfg.seed))
+        net = fit_value(expert, make_env(task, env_id=env_id, **kwargs), vcfg, np.random.default_rng(cfg.seed))
         save_value(net, out, expert.obs_dim, vcfg)
         expert = expert.with_critic(net, vcfg.gamma)
     X, Y = collect_targets(env, policy.predict_chunk, expert.gamma, expert.value, cfg.episodes, seed=3_000_000 + cfg.seed,
@@ -65,11 +68,11 @@ def make_adaptive(kind: str, expert, policy: ChunkPolicy, vc: ChunkedValue, rho:
 
 def run_rho_sweep(args) -> list[Path]:
     from chunkrl.cli import _reference_or_none
-    from chunkrl.runtime.build import expert_path_for
+    from chunkrl.runtime.build import expert_path_for, policy_env_kwargs
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    env = make_env(args.task, env_id=args.env_id)
+    env = make_env(args.task, env_id=args.env_id, **policy_env_kwargs(args.task, Path(args.policy)))
     policy = ChunkPolicy.load(Path(args.policy))
     vc = ChunkedValue.load(Path(args.value))
     expert_path = expert_path_for(args, Path(args.policy))

@@ -4,7 +4,8 @@ Facts and their sources: ``shared/reference/allsteps.md``. The body is ``humanoi
 (21 torque-controlled hinges, 1.62 m, 59.5 kg). Torque control at 60 Hz with 4 physics
 substeps of 1/240 s; 1000-step episodes; stones float (no ground), a fall ends the
 episode. Observation: the 60-value paper version (50 robot values clipped to +-5, then 5
-values for each of the next two stones). Reward terms (each in ``info["reward_terms"]``,
+values for each of the next two stones); ``observe_behind=True``: 65, the stone behind the
+target's 5 values appended (the later version's extra stone, task.py OBS_DIM_BEHIND). Reward terms (each in ``info["reward_terms"]``,
 their sum is the reward): progress, energy, step bonus, target bonus, speed, tall,
 posture, joints.
 
@@ -31,8 +32,7 @@ from gymnasium import spaces
 
 from chunkrl.envs.humanoid_stones.physics import SUBSTEPS, BatchPhysics, load_model
 from chunkrl.envs.humanoid_stones.stones import MAX_LEVEL
-from chunkrl.envs.humanoid_stones.task import (CONTROL_HZ, DT, FALL_CAUSES, FALL_PENALTY, OBS_DIM, OBS_ROBOT, TERMS,
-                                              StonesTask)
+from chunkrl.envs.humanoid_stones.task import CONTROL_HZ, DT, FALL_CAUSES, FALL_PENALTY, OBS_ROBOT, TERMS, StonesTask
 
 XML = Path(__file__).with_name("humanoid.xml")
 __all__ = ["XML", "SUBSTEPS", "HumanoidStonesEnv", "load_model", "step_outputs"]
@@ -42,7 +42,7 @@ def step_outputs(task: StonesTask, physics: BatchPhysics, actions: np.ndarray, d
     """Shared by the single and the batched env: reward, observe, flag non-finite, and move the
     stone slots of the rows whose target advanced (``data``: the single env's MjData).
 
-    -> obs (N, OBS_DIM) float32, reward (N,), terms (N, len(TERMS)), fell, truncated, finite (N,) bool."""
+    -> obs (N, task.obs_dim) float32, reward (N,), terms (N, len(TERMS)), fell, truncated, finite (N,) bool."""
     # MuJoCo resets a diverging simulation by itself (warning BADQACC) and carries on from
     # qpos0, so a NaN check alone misses it: ``physics.complete`` (the clock advanced by all
     # substeps) catches it.
@@ -71,15 +71,15 @@ class HumanoidStonesEnv(gym.Env):
     dt = DT
 
     def __init__(self, curriculum_level: int = MAX_LEVEL, render_mode: str | None = None,
-                 model: mujoco.MjModel | None = None):
+                 model: mujoco.MjModel | None = None, observe_behind: bool = False):
         self.model = model if model is not None else load_model(XML)
         self.data = mujoco.MjData(self.model)
         """The simulation after the last step (stepped by ``physics``; edits before a step are used)."""
         self.physics = BatchPhysics(self.model, 1, threads=1)
         self.render_mode = render_mode
-        self.task = StonesTask(self.model, 1, curriculum_level)
+        self.task = StonesTask(self.model, 1, curriculum_level, observe_behind=observe_behind)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(self.model.nu,), dtype=np.float32)
-        high = np.full(OBS_DIM, np.inf, np.float32)
+        high = np.full(self.task.obs_dim, np.inf, np.float32)
         high[:OBS_ROBOT] = 5.0
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)
         self._renderer = None

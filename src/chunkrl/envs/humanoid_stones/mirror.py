@@ -25,7 +25,7 @@ import mujoco
 import numpy as np
 
 from chunkrl.envs.humanoid_stones.physics import hinge_joints
-from chunkrl.envs.humanoid_stones.task import OBS_DIM, OBS_ROBOT, OBS_TARGETS
+from chunkrl.envs.humanoid_stones.task import OBS_DIM, OBS_DIM_BEHIND, OBS_ROBOT
 from chunkrl.envs.mirror import Mirror
 
 NEGATED_JOINTS = ("abdomen_x", "abdomen_z")  # rotations about x or z of the trunk: roll and yaw
@@ -59,12 +59,14 @@ def _joint_map(model: mujoco.MjModel, joints: list[int]) -> tuple[np.ndarray, np
     return perm, sign
 
 
-def humanoid_mirror(model: mujoco.MjModel) -> Mirror:
-    """The mirror maps of the stepping-stone task's observation and action for ``model``."""
+def humanoid_mirror(model: mujoco.MjModel, observe_behind: bool = False) -> Mirror:
+    """The mirror maps of the stepping-stone task's observation (60 values, or 65 observing the
+    stone behind) and action for ``model``."""
     hinges = hinge_joints(model)
     jperm, jsign = _joint_map(model, hinges)
     nh = len(hinges)
-    perm, sign = np.arange(OBS_DIM), np.ones(OBS_DIM)
+    dim = OBS_DIM_BEHIND if observe_behind else OBS_DIM
+    perm, sign = np.arange(dim), np.ones(dim)
     sign[2] = sign[4] = -1.0  # yaw-frame lateral velocity; roll
     for block in (6, 6 + nh):  # scaled joint angles, then 0.1 x joint velocities (task.py _observe)
         perm[block:block + nh], sign[block:block + nh] = block + jperm, jsign
@@ -72,7 +74,7 @@ def humanoid_mirror(model: mujoco.MjModel) -> Mirror:
     perm[c], perm[c + 1] = c + 1, c
     if c + 2 != OBS_ROBOT:
         raise ValueError(f"the model has {nh} hinges; the task's observation is laid out for {(OBS_ROBOT - 8) // 2}")
-    for k in range(OBS_TARGETS):  # per target: sin(angle) d, cos(angle) d, dz, x tilt, y tilt
+    for k in range((dim - OBS_ROBOT) // 5):  # per stone: sin(angle) d, cos(angle) d, dz, x tilt, y tilt
         o = OBS_ROBOT + 5 * k
         sign[o] = sign[o + 3] = -1.0
     actuated = [int(model.actuator_trnid[u, 0]) for u in range(model.nu)]

@@ -27,6 +27,11 @@ DT = 1.0 / CONTROL_HZ
 OBS_ROBOT = 50
 OBS_TARGETS = 2  # next two stones, 5 values each
 OBS_DIM = OBS_ROBOT + 5 * OBS_TARGETS
+"""The paper version's observation (allsteps.md, "Observation")."""
+OBS_DIM_BEHIND = OBS_DIM + 5
+"""The later version's: the same 60 values, then the stone behind the target, 5 values like a
+target's (``observe_behind``). Last, not first as a fresh layout would put it, so a network
+trained on the 60 values widens by zero input columns and acts as before (ppo.py, surgery)."""
 CONTACT_STEPS_TO_ADVANCE = 2
 STEP_BONUS = 50.0
 STEP_BONUS_SCALE = 0.25  # m
@@ -81,8 +86,9 @@ def _scaled(state, i, qadr, lo, hi, j):
 
 
 @njit(cache=True)
-def _observe(rows, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, tilt, target, out):
-    """The 60-value observation (allsteps.md "Observation") of each row in ``rows`` into ``out``."""
+def _observe(rows, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, tilt, target, behind, out):
+    """The 60-value observation (allsteps.md "Observation") of each row in ``rows`` into ``out``,
+    then, if ``behind``, the 5 values of the stone behind the target (OBS_DIM_BEHIND)."""
     nh = len(qadr)
     for r in range(len(rows)):
         i = rows[r]
@@ -99,8 +105,10 @@ def _observe(rows, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, tilt,
         robot[7 + 2 * nh] = 1.0 if touch_l else 0.0
         for j in range(OBS_ROBOT):
             out[r, j] = min(max(robot[j], -5.0), 5.0)
-        for k in range(OBS_TARGETS):
-            t = min(target[i] + k, N_STONES - 1)
+        # the targets, then the stone behind: with a target that advances after 2 steps of contact
+        # the walk no longer sees the stone it is stepping up onto (README, session 14)
+        for k in range(OBS_TARGETS + (1 if behind else 0)):
+            t = min(target[i] + k, N_STONES - 1) if k < OBS_TARGETS else target[i] - 1
             dx, dy, dz = (top[i, t, 0] - sens[i, _ROOT], top[i, t, 1] - sens[i, _ROOT + 1],
                           top[i, t, 2] - sens[i, _ROOT + 2])
             dist = math.hypot(dx, dy)
@@ -214,9 +222,13 @@ class Physics:
 class StonesTask:
     """Task state of N humanoids (layouts, target stone, counters) and the obs/reward maths."""
 
-    def __init__(self, model: mujoco.MjModel, n: int, level: int, stall_steps: int | None = None):
+    def __init__(self, model: mujoco.MjModel, n: int, level: int, stall_steps: int | None = None,
+                 observe_behind: bool = False):
         m = self.model = model
         self.n = n
+        self.observe_behind = bool(observe_behind)
+        self.obs_dim = OBS_DIM_BEHIND if self.observe_behind else OBS_DIM
+        """60 values (the paper version) or, observing the stone behind, 65 (OBS_DIM_BEHIND)."""
         # Training aid, off by default (evaluation follows ALLSTEPS): end an episode after this
         # many control steps without reaching a new stone. Without it our PPO settled on
         # standing on stone 0 (2 x 1000 tall bonus), see ppo.py's curriculum_min_stones.
@@ -319,10 +331,10 @@ class StonesTask:
                 self.contacts.start, self.n_slots)
 
     def observe(self, physics: BatchPhysics, rows: np.ndarray | None = None) -> np.ndarray:
-        """(len(rows), OBS_DIM) float32 observations of task rows ``rows`` (default all)."""
+        """(len(rows), obs_dim) float32 observations of task rows ``rows`` (default all)."""
         rows = self._rows if rows is None else np.asarray(rows, np.int64)
-        out = np.empty((len(rows), OBS_DIM), np.float32)
-        _observe(rows, *self._kernel_args(physics), self.top, self.tilt, self.target, out)
+        out = np.empty((len(rows), self.obs_dim), np.float32)
+        _observe(rows, *self._kernel_args(physics), self.top, self.tilt, self.target, self.observe_behind, out)
         return out
 
     def reward(self, physics: BatchPhysics, actions: np.ndarray):
