@@ -503,3 +503,27 @@ def test_layouts_from_a_cell_distribution_and_bad_distributions():
     for bad in (np.ones((3, 3)), -p, np.zeros_like(p), np.full_like(p, np.nan)):
         with pytest.raises(ValueError):
             stones.make_layout(1, np.random.default_rng(0), cell_probs=bad)
+
+
+def test_each_kind_of_policy_gets_the_humanoid_env_it_observes(tmp_path):
+    """policy_env_kwargs (evaluate, render, distill, fit-value): a 65-value chunk policy or bundle
+    gets the stone-behind observation, a 60-value one the default env, another task nothing."""
+    import json
+
+    from chunkrl.envs.humanoid_stones.task import OBS_DIM, OBS_DIM_BEHIND
+    from chunkrl.policies.chunk_policy import ChunkPolicy
+    from chunkrl.runtime.build import policy_env_kwargs, policy_obs_dim
+
+    for dim, want in ((OBS_DIM, {}), (OBS_DIM_BEHIND, {"observe_behind": True})):
+        d = tmp_path / f"chunk{dim}"
+        d.mkdir()
+        ChunkPolicy(dim, 21, 4, (8,), -np.ones(21), np.ones(21)).save(d / "policy.safetensors")
+        assert policy_obs_dim(d) == dim and policy_env_kwargs("humanoid", d) == want
+        env = HumanoidStonesEnv(**policy_env_kwargs("humanoid", d))
+        assert env.observation_space.shape == (dim,)
+        bundle = tmp_path / f"bundle{dim}"
+        bundle.mkdir()
+        (bundle / "manifest.json").write_text(json.dumps({"obs_dim": dim}))
+        assert policy_env_kwargs("humanoid", bundle) == want
+    assert policy_env_kwargs("pendulum", tmp_path / f"chunk{OBS_DIM_BEHIND}") == {}
+    assert policy_env_kwargs("humanoid", None) == {}
