@@ -582,11 +582,11 @@ def widen_observation(ckpt: Path, space) -> None:
     ids = opt["param_groups"][0]["params"]
     if len(opt["param_groups"]) != 1 or len(ids) != len(names):
         raise ChunkRLError(f"{ckpt}: {len(names)} parameters but an optimizer over {len(ids)}; not widened")
+    pad = lambda x: torch.cat([x, x.new_zeros(x.shape[0], new - old)], dim=1)  # zero columns, new inputs
     for name in FIRST_LAYERS:
         w = state[name]
         if w.ndim != 2 or w.shape[1] != old:
             raise ChunkRLError(f"{ckpt}: {name} has shape {tuple(w.shape)}, expected (*, {old})")
-        pad = lambda x: torch.cat([x, x.new_zeros(x.shape[0], new - old)], dim=1)
         state[name] = pad(w)
         moments = opt["state"].get(ids[names.index(name)], {})
         for key in ("exp_avg", "exp_avg_sq"):

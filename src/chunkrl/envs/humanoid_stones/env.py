@@ -5,9 +5,9 @@ Facts and their sources: ``shared/reference/allsteps.md``. The body is ``humanoi
 substeps of 1/240 s; 1000-step episodes; stones float (no ground), a fall ends the
 episode. Observation: the 60-value paper version (50 robot values clipped to +-5, then 5
 values for each of the next two stones); ``observe_behind=True``: 65, the stone behind the
-target's 5 values appended (the later version's extra stone, task.py OBS_DIM_BEHIND). Reward terms (each in ``info["reward_terms"]``,
-their sum is the reward): progress, energy, step bonus, target bonus, speed, tall,
-posture, joints.
+target's 5 values appended (the later version's extra stone, task.py OBS_DIM_BEHIND). Reward
+terms (each in ``info["reward_terms"]``, their sum is the reward): progress, energy, step
+bonus, target bonus, speed, tall, posture, joints.
 
 Choices where the facts leave room (tested in tests/test_humanoid.py):
 * A target stone counts as reached after ``CONTACT_STEPS_TO_ADVANCE`` = 2 consecutive

@@ -31,7 +31,7 @@ OBS_DIM = OBS_ROBOT + 5 * OBS_TARGETS
 OBS_DIM_BEHIND = OBS_DIM + 5
 """The later version's: the same 60 values, then the stone behind the target, 5 values like a
 target's (``observe_behind``). Last, not first as a fresh layout would put it, so a network
-trained on the 60 values widens by zero input columns and acts as before (ppo.py, surgery)."""
+trained on the 60 values widens by zero input columns and acts as before (ppo.widen_observation)."""
 CONTACT_STEPS_TO_ADVANCE = 2
 STEP_BONUS = 50.0
 STEP_BONUS_SCALE = 0.25  # m
