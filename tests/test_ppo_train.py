@@ -685,6 +685,9 @@ def test_a_resume_may_widen_the_observation_to_the_stone_behind(monkeypatch, tmp
     assert main(["evaluate", "--task", "humanoid", "--policy", str(run / "model.zip"), "--level", "5",
                  "--episodes", "1", "--out", str(tmp_path / "eval")]) == 0
     assert json.loads((tmp_path / "eval" / "eval.json").read_text())["episodes"] == 1
+    # ... and so for the expert it falls back to without --policy (--expert here, else the shipped one)
+    assert main(["evaluate", "--task", "humanoid", "--expert", str(run / "model.zip"), "--level", "5",
+                 "--episodes", "1", "--out", str(tmp_path / "eval-expert")]) == 0
 
     got = {}
 

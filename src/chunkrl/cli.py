@@ -111,10 +111,16 @@ def cmd_evaluate(args) -> int:
 
 
 def _policy_env_kwargs(args) -> dict:
-    """The env settings --policy was trained with (the humanoid's 65-value observation)."""
-    from chunkrl.runtime.build import policy_env_kwargs
+    """The env settings the policy run was trained with (the humanoid's 65-value observation):
+    --policy, else the expert build_executor falls back to (--expert, else the shipped one)."""
+    from chunkrl.runtime.build import expert_path_for, policy_env_kwargs
 
-    return policy_env_kwargs(args.task, Path(args.policy) if args.policy else None)
+    if args.policy:
+        return policy_env_kwargs(args.task, Path(args.policy))
+    try:
+        return policy_env_kwargs(args.task, expert_path_for(args, None))
+    except ChunkRLError:  # no expert to be had: build_executor says so
+        return {}
 
 
 def _level_kwargs(args) -> dict:
@@ -240,14 +246,15 @@ def cmd_quickstart(args) -> int:
     from chunkrl.learners.distill import DistillConfig
     from chunkrl.learners.run import run_distill
     from chunkrl.rundir import prepare_out
+    from chunkrl.runtime.build import policy_env_kwargs
     from chunkrl.runtime.executors import SingleStepExecutor
     from chunkrl.shipped import shipped_expert_dir, shipped_reference
 
     spec = task_spec(args.task)
     out = Path(args.out)
     prepare_out(out, resume=False)
-    env = make_env(args.task)
     expert_dir = shipped_expert_dir(args.task)
+    env = make_env(args.task, **policy_env_kwargs(args.task, expert_dir))
     reference = shipped_reference(args.task)
     ex = run_episodes(env, SingleStepExecutor(load_expert(expert_dir, env).act), args.episodes, 10_000)
     s = ex.summary(reference)
