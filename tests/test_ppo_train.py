@@ -702,3 +702,30 @@ def test_a_resume_may_widen_the_observation_to_the_stone_behind(monkeypatch, tmp
     with pytest.raises(Called):
         main(["train-expert", "--task", "humanoid", "--out", str(run), "--resume", "--observe-behind"])
     assert got.get("observe_behind") is True and "observe_behind" in ppo.RESUME_OVERRIDES
+
+
+def test_a_resume_may_raise_the_learning_rate_floor(tmp_path):
+    """--lr-min / --learning-rate on --resume: recorded as a change, and the resumed updates step Adam
+    at the config's rate, not at the schedule pickled in the checkpoint (SB3 logs each update's lr)."""
+    import csv
+    import json
+    from dataclasses import replace
+
+    from chunkrl.errors import ChunkRLError
+    from chunkrl.experts.ppo import preset, read_run_config, train_expert
+
+    run = tmp_path / "run"
+    cfg = replace(preset("pendulum"), hidden=(16, 16), total_timesteps=2048, n_steps=256, eval_episodes=1,
+                  n_epochs=2, lr_decay=False, lr_decay_per_update=0.5, learning_rate=1e-3, lr_min=1e-4)
+    train_expert(cfg, run, progress=False)  # 2 updates: 1e-3, then 5e-4
+    train_expert(cfg, run, resume=True, progress=False, total_timesteps=4096, lr_min=4e-4)  # 2.5e-4 -> floor 4e-4
+    assert json.loads((run / "config.json").read_text())["changed"][-1]["lr_min"] == [1e-4, 4e-4]
+    assert read_run_config(run).lr_min == 4e-4
+    rates = [float(r["train/learning_rate"]) for seg in (0, 1)
+             for r in csv.DictReader(open(run / "sb3_log" / f"segment-{seg}" / "progress.csv"))
+             if r.get("train/learning_rate")]
+    # SB3 logs an update's numbers at the next roll-out's end: 1e-3 (segment 0), then 5e-4 and the first
+    # resumed update's 4e-4 (without the override: 2.5e-4)
+    assert rates[-1] == pytest.approx(4e-4), rates
+    with pytest.raises(ChunkRLError, match="lr_min"):
+        train_expert(cfg, run, resume=True, progress=False, total_timesteps=6144, lr_min=2e-3)

@@ -42,7 +42,8 @@ def cmd_train_expert(args) -> int:
                        adaptive_sharpness=args.adaptive_sharpness, ent_coef=args.ent_coef,
                        mirror_coef=args.mirror_coef, mirror_fraction=args.mirror_fraction,
                        n_epochs=args.n_epochs, curriculum_floor=args.curriculum_floor, gamma=args.gamma,
-                       observe_behind=True if args.observe_behind else None)
+                       observe_behind=True if args.observe_behind else None,
+                       learning_rate=args.learning_rate, lr_min=args.lr_min)
     e = ref["expert"]
     print(f"expert {args.task}: mean {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "
           f"{e['episodes']} episodes; reference ({ref['reference_policy']}) {ref['reference']['mean']:.1f}; "
@@ -416,6 +417,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="PPO epochs per update (default: the task preset, 10); on --resume, recorded as a change")
     t.add_argument("--gamma", type=float, metavar="G",
                    help="discount factor (default: the task preset, humanoid 0.99); on --resume, recorded as a change")
+    t.add_argument("--learning-rate", type=float, metavar="LR",
+                   help="Adam learning rate (with a per-update decay, the start; default: the task preset, "
+                        "3e-4); on --resume, recorded as a change")
+    t.add_argument("--lr-min", type=float, metavar="LR",
+                   help="floor of a per-update learning-rate decay (humanoid: 3e-5, reached after ~230 updates); "
+                        "on --resume, recorded as a change")
     t.add_argument("--normalize-reward", action="store_true",
                    help="train on rewards scaled by the running return std (V_o is scaled back on load)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")

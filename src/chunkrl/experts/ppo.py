@@ -167,6 +167,9 @@ class PPOExpertConfig:
             raise ValueError("curriculum_floor needs the humanoid's curriculum (curriculum=True)")
         if not 0 < self.mirror_fraction <= 1:
             raise ValueError(f"mirror_fraction must be in (0, 1], got {self.mirror_fraction}")
+        if not (self.learning_rate > 0 and 0 <= self.lr_min <= self.learning_rate):
+            raise ValueError(f"need learning_rate > 0 and 0 <= lr_min <= learning_rate, got {self.learning_rate}, "
+                             f"{self.lr_min}")
         if self.observe_behind and self.task != "humanoid":
             raise ValueError(f"observe_behind is a humanoid setting, not {self.task!r}'s")
         self.sampling_config()  # validates the adaptive settings
@@ -614,7 +617,8 @@ def _segments_wall(log: list[dict]) -> float:
 
 RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_levels", "adaptive_sampling",
                     "adaptive_normalise", "adaptive_target", "adaptive_sharpness", "ent_coef", "mirror_coef",
-                    "mirror_fraction", "n_epochs", "curriculum_floor", "gamma", "observe_behind")
+                    "mirror_fraction", "n_epochs", "curriculum_floor", "gamma", "observe_behind", "learning_rate",
+                    "lr_min")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 
@@ -703,6 +707,11 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
         model.policy.mlp_extractor.bf16 = bf16_trunks(cfg)
     # The run's config wins over the values saved in the checkpoint (a resumed run may change them).
     model.target_kl, model.ent_coef, model.n_epochs = cfg.target_kl, cfg.ent_coef, cfg.n_epochs
+    # The schedule is pickled in the checkpoint; SB3 sets each update's Adam lr from it. A per-update
+    # decay (ALLSTEPS: x0.99 to 3e-5) sits at its floor after ~230 updates (9.2M humanoid steps),
+    # where a resumed walk learns new inputs slowly (session 15: the stone behind's actor weights
+    # 0.02-0.07 after 10M steps at 3e-5), so the config's schedule wins (--learning-rate, --lr-min).
+    model.learning_rate, model.lr_schedule = cfg.learning_rate, _lr(cfg)
     # The discount lives in three places: the truncation bootstrap (PPO.collect_rollouts), GAE
     # (the rollout buffer) and the return statistics reward normalisation divides by.
     model.gamma = model.rollout_buffer.gamma = cfg.gamma
