@@ -729,3 +729,36 @@ def test_a_resume_may_raise_the_learning_rate_floor(tmp_path):
     assert rates[-1] == pytest.approx(4e-4), rates
     with pytest.raises(ChunkRLError, match="lr_min"):
         train_expert(cfg, run, resume=True, progress=False, total_timesteps=6144, lr_min=2e-3)
+
+
+def test_a_resume_may_reset_the_action_std_once(tmp_path):
+    """--reset-action-std on --resume: recorded, the resumed policy acts with that std in every
+    dimension (one update at a tiny learning rate moves it by < 1e-6), a new run refuses it, and a
+    later resume does not reset it again (the saved setting is not a change)."""
+    import json
+    import zipfile
+    from dataclasses import replace
+
+    import numpy as np
+    import torch
+
+    from chunkrl.errors import ChunkRLError
+    from chunkrl.experts.ppo import preset, train_expert
+
+    def stds(run):
+        with zipfile.ZipFile(run / "model.zip") as z:
+            return torch.load(z.open("policy.pth"), map_location="cpu")["log_std"].exp()
+
+    run = tmp_path / "run"
+    cfg = replace(preset("pendulum"), hidden=(16, 16), total_timesteps=1024, n_steps=256, eval_episodes=1,
+                  n_epochs=1, use_sde=False, log_std_init=-1.0, lr_decay=False, learning_rate=1e-9)
+    with pytest.raises(ChunkRLError, match="resumed run"):
+        train_expert(cfg, run, progress=False, action_std_reset=0.5)
+    assert not run.exists()
+    train_expert(cfg, run, progress=False)
+    assert torch.allclose(stds(run), torch.tensor(np.exp(-1.0), dtype=torch.float32), atol=1e-5)
+    train_expert(cfg, run, resume=True, progress=False, total_timesteps=2048, action_std_reset=0.5)
+    assert json.loads((run / "config.json").read_text())["changed"][-1]["action_std_reset"] == [None, 0.5]
+    assert torch.allclose(stds(run), torch.tensor(0.5), atol=1e-5)
+    train_expert(cfg, run, resume=True, progress=False, total_timesteps=3072)
+    assert "action_std_reset" not in json.loads((run / "config.json").read_text())["changed"][-1]

@@ -43,7 +43,8 @@ def cmd_train_expert(args) -> int:
                        mirror_coef=args.mirror_coef, mirror_fraction=args.mirror_fraction,
                        n_epochs=args.n_epochs, curriculum_floor=args.curriculum_floor, gamma=args.gamma,
                        observe_behind=True if args.observe_behind else None,
-                       learning_rate=args.learning_rate, lr_min=args.lr_min)
+                       learning_rate=args.learning_rate, lr_min=args.lr_min,
+                       action_std_reset=args.reset_action_std)
     e = ref["expert"]
     print(f"expert {args.task}: mean {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "
           f"{e['episodes']} episodes; reference ({ref['reference_policy']}) {ref['reference']['mean']:.1f}; "
@@ -423,6 +424,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--lr-min", type=float, metavar="LR",
                    help="floor of a per-update learning-rate decay (humanoid: 3e-5, reached after ~230 updates); "
                         "on --resume, recorded as a change")
+    t.add_argument("--reset-action-std", type=float, metavar="S",
+                   help="on --resume: set the policy's action std to S in every dimension, once (more "
+                        "exploration for a skill the run has not found); recorded as a change")
     t.add_argument("--normalize-reward", action="store_true",
                    help="train on rewards scaled by the running return std (V_o is scaled back on load)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -112,6 +112,11 @@ class PPOExpertConfig:
     use_sde: bool = False
     sde_sample_freq: int = -1
     log_std_init: float = 0.0
+    action_std_reset: float | None = None
+    """Resumed runs only: set every action dimension's std to this once, at the resume that
+    changes it (``--reset-action-std``). Why: PPO without an entropy bonus shrinks the walk's std
+    to 0.036-0.078 by 126M steps (from 0.22), too little to find a new motion such as a 0.45 m
+    step up (session 16: 1% of those stones passed, unchanged over 4.6M steps of drawing them most)."""
     seed: int = 0
     checkpoint_every: int = 20_000
     """Environment steps between atomic checkpoints."""
@@ -170,6 +175,8 @@ class PPOExpertConfig:
         if not (self.learning_rate > 0 and 0 <= self.lr_min <= self.learning_rate):
             raise ValueError(f"need learning_rate > 0 and 0 <= lr_min <= learning_rate, got {self.learning_rate}, "
                              f"{self.lr_min}")
+        if self.action_std_reset is not None and not (self.action_std_reset > 0 and not self.use_sde):
+            raise ValueError(f"action_std_reset must be > 0 and needs use_sde=False, got {self.action_std_reset}")
         if self.observe_behind and self.task != "humanoid":
             raise ValueError(f"observe_behind is a humanoid setting, not {self.task!r}'s")
         self.sampling_config()  # validates the adaptive settings
@@ -618,7 +625,7 @@ def _segments_wall(log: list[dict]) -> float:
 RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_levels", "adaptive_sampling",
                     "adaptive_normalise", "adaptive_target", "adaptive_sharpness", "ent_coef", "mirror_coef",
                     "mirror_fraction", "n_epochs", "curriculum_floor", "gamma", "observe_behind", "learning_rate",
-                    "lr_min")
+                    "lr_min", "action_std_reset")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 
@@ -647,6 +654,8 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
             raise ChunkRLError(str(exc)) from None
 
     cfg = with_given(cfg)  # checked before a run directory is made
+    if cfg.action_std_reset is not None and not (resume and (out / "config.json").is_file()):
+        raise ChunkRLError("--reset-action-std is for a resumed run; a new run starts at log_std_init")
     resuming = prepare_out(out, resume)
     changes = {}
     if resuming:
@@ -703,6 +712,9 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
             head, centre = head[0], np.arctanh(np.clip(centre, -0.99, 0.99))
         with torch.no_grad():
             head.bias.copy_(torch.as_tensor(centre, dtype=torch.float32))
+    if "action_std_reset" in changes:  # once: a later resume finds it saved, so not a change
+        with torch.no_grad():
+            model.policy.log_std.fill_(float(np.log(cfg.action_std_reset)))
     if cfg.actor == "allsteps":  # run-time, not in the checkpoint
         model.policy.mlp_extractor.bf16 = bf16_trunks(cfg)
     # The run's config wins over the values saved in the checkpoint (a resumed run may change them).
@@ -711,7 +723,10 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
     # decay (ALLSTEPS: x0.99 to 3e-5) sits at its floor after ~230 updates (9.2M humanoid steps),
     # where a resumed walk learns new inputs slowly (session 15: the stone behind's actor weights
     # 0.02-0.07 after 10M steps at 3e-5), so the config's schedule wins (--learning-rate, --lr-min).
-    model.learning_rate, model.lr_schedule = cfg.learning_rate, _lr(cfg)
+    from stable_baselines3.common.utils import FloatSchedule
+
+    model.learning_rate = _lr(cfg)
+    model.lr_schedule = FloatSchedule(model.learning_rate)  # as SB3's _setup_lr_schedule
     # The discount lives in three places: the truncation bootstrap (PPO.collect_rollouts), GAE
     # (the rollout buffer) and the return statistics reward normalisation divides by.
     model.gamma = model.rollout_buffer.gamma = cfg.gamma
