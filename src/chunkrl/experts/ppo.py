@@ -116,7 +116,8 @@ class PPOExpertConfig:
     """Resumed runs only: set every action dimension's std to this once, at the resume that
     changes it (``--reset-action-std``). Why: PPO without an entropy bonus shrinks the walk's std
     to 0.036-0.078 by 126M steps (from 0.22), too little to find a new motion such as a 0.45 m
-    step up (session 16: 1% of those stones passed, unchanged over 4.6M steps of drawing them most)."""
+    step up (session 16: 1% of those stones passed, unchanged over 5M steps of drawing them most).
+    A reset to 0.12 did not find it either in 5.8M more steps (level 5: 714.5 +- 15.2, 100 episodes)."""
     seed: int = 0
     checkpoint_every: int = 20_000
     """Environment steps between atomic checkpoints."""
@@ -723,6 +724,8 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
     # decay (ALLSTEPS: x0.99 to 3e-5) sits at its floor after ~230 updates (9.2M humanoid steps),
     # where a resumed walk learns new inputs slowly (session 15: the stone behind's actor weights
     # 0.02-0.07 after 10M steps at 3e-5), so the config's schedule wins (--learning-rate, --lr-min).
+    # Not a free lunch: a floor of 1e-4 on that walk (action std ~0.06) collapsed it within 3
+    # updates (approx. KL 0.08, 55, ...; results/humanoid/climb-lr1e-4-collapse).
     from stable_baselines3.common.utils import FloatSchedule
 
     model.learning_rate = _lr(cfg)
