@@ -721,11 +721,11 @@ def test_a_resume_may_raise_the_learning_rate_floor(tmp_path):
     train_expert(cfg, run, resume=True, progress=False, total_timesteps=4096, lr_min=4e-4)  # 2.5e-4 -> floor 4e-4
     assert json.loads((run / "config.json").read_text())["changed"][-1]["lr_min"] == [1e-4, 4e-4]
     assert read_run_config(run).lr_min == 4e-4
-    rates = [float(r["train/learning_rate"]) for seg in (0, 1)
-             for r in csv.DictReader(open(run / "sb3_log" / f"segment-{seg}" / "progress.csv"))
+    rates = [float(r["train/learning_rate"]) for r in csv.DictReader(open(run / "sb3_log" / "segment-1" /
+                                                                        "progress.csv"))
              if r.get("train/learning_rate")]
-    # SB3 logs an update's numbers at the next roll-out's end: 1e-3 (segment 0), then 5e-4 and the first
-    # resumed update's 4e-4 (without the override: 2.5e-4)
+    # SB3 logs an update's numbers at the next roll-out's end: segment 1 has the second update's 5e-4
+    # and the first resumed update's 4e-4 (without the override: the pickled schedule's 3.5e-4)
     assert rates[-1] == pytest.approx(4e-4), rates
     with pytest.raises(ChunkRLError, match="lr_min"):
         train_expert(cfg, run, resume=True, progress=False, total_timesteps=6144, lr_min=2e-3)

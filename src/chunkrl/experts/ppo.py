@@ -642,6 +642,7 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
         raise TypeError(f"train_expert cannot override {sorted(unknown)}")
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.utils import FloatSchedule
 
     from chunkrl.experts.mirror_ppo import MirrorPPO
 
@@ -726,8 +727,6 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
     # 0.02-0.07 after 10M steps at 3e-5), so the config's schedule wins (--learning-rate, --lr-min).
     # Not a free lunch: a floor of 1e-4 on that walk (action std ~0.06) collapsed it within 3
     # updates (approx. KL 0.08, 55, ...; results/humanoid/climb-lr1e-4-collapse).
-    from stable_baselines3.common.utils import FloatSchedule
-
     model.learning_rate = _lr(cfg)
     model.lr_schedule = FloatSchedule(model.learning_rate)  # as SB3's _setup_lr_schedule
     # The discount lives in three places: the truncation bootstrap (PPO.collect_rollouts), GAE
