@@ -442,6 +442,17 @@ def test_failures_by_step_type_count_the_stone_each_episode_went_for():
     assert g["flat"] == {"attempts": 2, "failures": 0, "rate": 0.0}  # episodes 1 and 5 went on from flat stone 3
     assert g["down"] == {"attempts": 0, "failures": 0, "rate": None}
     assert g["start"] == {"attempts": 13, "failures": 2, "rate": 2 / 13}  # 3 + 3 + 1 + 3 + 3: stones 1-3 each
+    # by the drawn stones behind: episode 1 went for stones 3 (0 behind), 4 (1) and fell going for 5 (2);
+    # episode 2 ran out of time going for stone 4, which is not counted; episode 4 fell going for
+    # stone 3; episode 5 as episode 1
+    from chunkrl.evaluation.evaluate import failures_by_drawn_behind
+    h = failures_by_drawn_behind(logs + [big])
+    assert h["0"] == {"attempts": 4, "failures": 1, "rate": 0.25}
+    assert h["1"] == {"attempts": 2, "failures": 0, "rate": 0.0}
+    assert h["2"] == {"attempts": 2, "failures": 2, "rate": 1.0}
+    assert h["start"] == {"attempts": 9, "failures": 1, "rate": 1 / 9}  # 2 + 2 + 1 + 2 + 2: stones 1-2 each
+    long = EpisodeLog(1.0, 10, 10, 0, True, 9, (0.0,) * 10)  # going for stone 10: 7 drawn behind
+    assert failures_by_drawn_behind([long])["5+"] == {"attempts": 3, "failures": 1, "rate": 1 / 3}
     from chunkrl.evaluation.evaluate import EvalResult, failures_by_side
     sided = [EpisodeLog(1.0, 10, 10, 0, True, 2, (0.0,) * 3, stone_dy=(-0.2, 0.25, 0.3)),  # fell going left
              EpisodeLog(1.0, 1000, 1000, 0, False, 1, (0.0,) * 2, stone_dy=(-0.2, 0.2))]  # out of time going left
@@ -527,3 +538,23 @@ def test_each_kind_of_policy_gets_the_humanoid_env_it_observes(tmp_path):
         assert policy_env_kwargs("humanoid", bundle) == want
     assert policy_env_kwargs("pendulum", tmp_path / f"chunk{OBS_DIM_BEHIND}") == {}
     assert policy_env_kwargs("humanoid", None) == {}
+
+
+def test_layouts_with_fixed_dimensions_and_a_longer_flat_start():
+    """scripts/stone_hazard.py's options: a fixed dimension sits at its central bin while the others
+    are drawn exactly as without; n_flat moves the end of the flat start."""
+    free = stones.make_layout(5, np.random.default_rng(4))
+    no_pitch = stones.make_layout(5, np.random.default_rng(4), fixed=("pitch",))
+    assert np.abs(no_pitch.top[:, 2]).max() < 1e-9 and np.ptp(free.top[:, 2]) > 0.5
+    np.testing.assert_array_equal(no_pitch.tilt, free.tilt)
+    np.testing.assert_array_equal(no_pitch.yaw, free.yaw)
+    no_tilt = stones.make_layout(5, np.random.default_rng(4), fixed=("tilt_x", "tilt_y"))
+    assert np.all(no_tilt.tilt == 0.0)
+    np.testing.assert_array_equal(no_tilt.top, free.top)
+    late = stones.make_layout(5, np.random.default_rng(4), n_flat=8)
+    assert np.abs(late.top[:8, 2]).max() < 1e-9 and np.all(late.tilt[:8] == 0.0) and np.all(late.cell[:8] == -1)
+    assert np.all(late.cell[8:] >= 0) and np.abs(late.top[8:, 2]).max() > 0.1
+    with pytest.raises(ValueError, match="dimensions"):
+        stones.make_layout(5, np.random.default_rng(4), fixed=("height",))
+    with pytest.raises(ValueError, match="n_flat"):
+        stones.make_layout(5, np.random.default_rng(4), n_flat=0)

@@ -44,7 +44,8 @@ def cmd_train_expert(args) -> int:
                        n_epochs=args.n_epochs, curriculum_floor=args.curriculum_floor, gamma=args.gamma,
                        observe_behind=True if args.observe_behind else None,
                        learning_rate=args.learning_rate, lr_min=args.lr_min,
-                       action_std_reset=args.reset_action_std)
+                       action_std_reset=args.reset_action_std, visited_starts=args.visited_starts,
+                       visited_min_target=args.visited_min_target)
     e = ref["expert"]
     print(f"expert {args.task}: mean {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "
           f"{e['episodes']} episodes; reference ({ref['reference_policy']}) {ref['reference']['mean']:.1f}; "
@@ -427,6 +428,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--reset-action-std", type=float, metavar="S",
                    help="on --resume: set the policy's action std to S in every dimension, once (more "
                         "exploration for a skill the run has not found); recorded as a change")
+    t.add_argument("--visited-starts", type=float, metavar="P",
+                   help="humanoid: share of episode resets that start from a state an earlier episode reached "
+                        "(envs/humanoid_stones/visited.py; default 0); on --resume, recorded as a change")
+    t.add_argument("--visited-min-target", type=int, metavar="K",
+                   help="humanoid, --visited-starts: snapshots from arrivals whose new target is stone K or "
+                        "later (default 5: two drawn stones behind); on --resume, recorded as a change")
     t.add_argument("--normalize-reward", action="store_true",
                    help="train on rewards scaled by the running return std (V_o is scaled back on load)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")

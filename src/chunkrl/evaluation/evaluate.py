@@ -105,6 +105,28 @@ def failures_by_last_step(episodes: list[EpisodeLog]) -> dict:
     return _failures_by(episodes, lambda e: e.stone_dz, classify, ("big_up", "up", "down", "flat", "start"))
 
 
+DRAWN_BEHIND_KINDS = ("start", "0", "1", "2", "3", "4", "5+")
+
+
+def failures_by_drawn_behind(episodes: list[EpisodeLog]) -> dict:
+    """Failures per number of drawn stones behind the stone gone for: "0" is the first drawn
+    stone (stone N_FLAT, gone for from the flat start), "1" the next, ...; "start": stones
+    1 .. N_FLAT - 1.
+
+    Why (session 17, envs/humanoid_stones/visited.py): the walk's hazard per stone grows with
+    the drawn stones behind it (126.6M, level 3, deterministic, 50 batched envs: 0.000, 0.007,
+    0.064, 0.22, 0.28, 0.31 for 0..5 behind; level 5: 0.000, 0.16, 0.34, 0.54, 0.65, 0.67),
+    while training episodes seldom get past 1 or 2."""
+    from chunkrl.envs.humanoid_stones.stones import N_FLAT
+
+    def classify(dz):
+        behind = np.arange(1, len(dz) + 1) - N_FLAT  # entry j is stone j + 1
+        kind = np.array([DRAWN_BEHIND_KINDS[min(b, 5) + 1] if b >= 0 else "start" for b in behind], dtype=object)
+        return kind
+
+    return _failures_by(episodes, lambda e: e.stone_dz, classify, DRAWN_BEHIND_KINDS)
+
+
 def failures_by_side(episodes: list[EpisodeLog]) -> dict:
     """Failures per side of the zig-zag: stones to the left (lateral offset > 0) or the right of
     the stone before. A gait that leads with one foot may fail one side more (session 9: the
@@ -160,6 +182,7 @@ class EvalResult:
         if any(e.stone_dz is not None for e in self.episodes):
             out["failures_by_step"] = failures_by_step(self.episodes)
             out["failures_by_last_step"] = failures_by_last_step(self.episodes)
+            out["failures_by_drawn_behind"] = failures_by_drawn_behind(self.episodes)
         if any(e.stone_dy is not None for e in self.episodes):
             out["failures_by_side"] = failures_by_side(self.episodes)
         if any(e.fall_cause is not None for e in self.episodes):

@@ -146,6 +146,12 @@ class PPOExpertConfig:
     resumed 60-value run switched on gets its first layers widened by zero columns
     (``widen_observation``), so it acts as before until it learns to use them."""
 
+    visited_starts: float = 0.0
+    """Humanoid: the share of episode resets that restore a state an earlier episode reached with
+    ``visited_min_target`` stones or more behind it (envs/humanoid_stones/visited.py, why: the walk's
+    hazard per stone grows with the drawn stones behind it, the states training sees least)."""
+    visited_min_target: int = 5
+
     def __post_init__(self):
         if self.actor not in ("mlp", "allsteps"):
             raise ValueError(f"actor must be 'mlp' or 'allsteps', got {self.actor!r}")
@@ -181,6 +187,9 @@ class PPOExpertConfig:
         if self.observe_behind and self.task != "humanoid":
             raise ValueError(f"observe_behind is a humanoid setting, not {self.task!r}'s")
         self.sampling_config()  # validates the adaptive settings
+        if self.visited_starts and self.task != "humanoid":
+            raise ValueError(f"visited_starts is a humanoid setting, not {self.task!r}'s")
+        self.visited_config()  # validates the visited-start settings
 
     def env_kwargs(self) -> dict:
         """The task env's settings this run trains and evaluates with (make_env's kwargs)."""
@@ -191,6 +200,11 @@ class PPOExpertConfig:
 
         return AdaptiveSamplingConfig(self.adaptive_target, self.adaptive_sharpness, self.adaptive_decay,
                                       self.adaptive_normalise)
+
+    def visited_config(self):
+        from chunkrl.envs.humanoid_stones.visited import VisitedStartsConfig
+
+        return VisitedStartsConfig(self.visited_starts, self.visited_min_target)
 
 
 # Pendulum: rl-zoo3's tuned PPO settings (gamma 0.9, gSDE), thesis network 128-128-64 ReLU.
@@ -389,6 +403,8 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
             }
             if cfg.curriculum:  # after the curriculum callback: the level these episodes will be judged at
                 rec["curriculum_level"] = int(self.training_env.get_attr("curriculum_level")[0])
+            if cfg.visited_starts:  # cumulative since the env was made: snapshots taken, resets restored
+                rec["visited_offered"], rec["visited_restored"] = self.training_env.get_attr("visited_counts")[0]
             if buf and "stones_reached" in buf[0]:
                 rec["stones_mean"] = float(np.mean([e["stones_reached"] for e in buf]))
             rec["update_threads"] = self._threads.choose()
@@ -482,7 +498,8 @@ def make_vec(cfg: PPOExpertConfig, level: int = 0):
         from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
 
         return VecMonitor(HumanoidStonesVecEnv(cfg.n_envs, seed=cfg.seed, curriculum_level=level,
-                                               stall_steps=cfg.stall_steps, observe_behind=cfg.observe_behind),
+                                               stall_steps=cfg.stall_steps, observe_behind=cfg.observe_behind,
+                                               visited=cfg.visited_config()),
                           info_keywords=("stones_reached",))
     from stable_baselines3.common.env_util import make_vec_env
 
@@ -626,7 +643,7 @@ def _segments_wall(log: list[dict]) -> float:
 RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_levels", "adaptive_sampling",
                     "adaptive_normalise", "adaptive_target", "adaptive_sharpness", "ent_coef", "mirror_coef",
                     "mirror_fraction", "n_epochs", "curriculum_floor", "gamma", "observe_behind", "learning_rate",
-                    "lr_min", "action_std_reset")
+                    "lr_min", "action_std_reset", "visited_starts", "visited_min_target")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 

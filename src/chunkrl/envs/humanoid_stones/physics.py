@@ -180,6 +180,17 @@ class BatchPhysics:
         self.sensordata[i] = data.sensordata
         self.complete[i] = True
 
+    def get_row(self, i: int) -> dict:
+        """A copy of row ``i``: state, controls (stone poses included), solver guess, sensors."""
+        return {"state": self.state[i].copy(), "control": self.control[i].copy(),
+                "warmstart": self.warmstart[i].copy(), "sensordata": self.sensordata[i].copy()}
+
+    def set_row(self, i: int, row: dict) -> None:
+        """Row ``i`` := a row taken by :meth:`get_row` (of this batch or another of the same model)."""
+        self.state[i], self.control[i] = row["state"], row["control"]
+        self.warmstart[i], self.sensordata[i] = row["warmstart"], row["sensordata"]
+        self.complete[i] = True
+
     def close(self) -> None:
         if self._rollout is not None:
             self._rollout.close()

@@ -71,26 +71,41 @@ def check_cell_probs(cell_probs) -> np.ndarray:
     return p / p.sum()
 
 
-def make_layout(level: int, rng: np.random.Generator, n: int = N_STONES, cell_probs=None) -> StoneLayout:
+DIMENSIONS = ("yaw", "pitch", "r", "tilt_x", "tilt_y")
+"""The grid's dimensions, in the order their bins are drawn."""
+
+
+def make_layout(level: int, rng: np.random.Generator, n: int = N_STONES, cell_probs=None,
+                fixed: tuple[str, ...] = (), n_flat: int = N_FLAT) -> StoneLayout:
     """Draw a whole sequence at once (the random draws vectorised, the arithmetic compiled).
 
     ``cell_probs`` (adaptive sampling, curriculum.py): each stone after the flat start takes
     its (yaw, pitch) cell from this (GRID, GRID) distribution over the full ranges instead of
     the level's central bins; r and the tilts still come from ``level``. Without it the
     random numbers drawn are the same as they always were (one seed, one layout).
+
+    Diagnostics (``scripts/stone_hazard.py``): ``fixed`` names DIMENSIONS held at their central
+    bin (the same random numbers are drawn, so the other dimensions are as without), and
+    ``n_flat`` moves the end of the flat start (stones 0 .. n_flat - 1).
     """
     if not 0 <= level <= MAX_LEVEL:
         raise ValueError(f"curriculum level must be in 0..{MAX_LEVEL}, got {level}")
+    unknown = set(fixed) - set(DIMENSIONS)
+    if unknown or not 1 <= n_flat < n:
+        raise ValueError(f"fixed must name stone dimensions {DIMENSIONS} (got {sorted(unknown)}) and "
+                         f"1 <= n_flat < {n} (got {n_flat})")
     idx = np.arange(1, n)
-    lv = np.where(idx < N_FLAT, 0, level)  # the first stones are flat
-    k_yaw, k_pitch, k_r, k_tx, k_ty = (_bins(lv, rng) for _ in range(5))
+    lv = np.where(idx < n_flat, 0, level)  # the first stones are flat
+    k = [_bins(lv, rng) for _ in DIMENSIONS]
+    k = [np.full_like(b, GRID // 2) if name in fixed else b for b, name in zip(k, DIMENSIONS)]
+    k_yaw, k_pitch, k_r, k_tx, k_ty = k
     if cell_probs is not None:
         cells = rng.choice(GRID * GRID, size=n - 1, p=check_cell_probs(cell_probs).ravel())
-        k_yaw = np.where(idx < N_FLAT, k_yaw, cells // GRID)
-        k_pitch = np.where(idx < N_FLAT, k_pitch, cells % GRID)
+        k_yaw = np.where(idx < n_flat, k_yaw, cells // GRID)
+        k_pitch = np.where(idx < n_flat, k_pitch, cells % GRID)
     top, tilt, yaw = _sequence(k_yaw, k_pitch, k_r, k_tx, k_ty)
     cell = np.full(n, -1)
-    cell[1:] = np.where(idx < N_FLAT, -1, k_yaw * GRID + k_pitch)
+    cell[1:] = np.where(idx < n_flat, -1, k_yaw * GRID + k_pitch)
     return StoneLayout(top, tilt, yaw, cell)
 
 

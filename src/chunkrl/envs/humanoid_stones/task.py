@@ -256,6 +256,8 @@ class StonesTask:
         self.level = np.full(n, int(level))
         self.cell_probs: np.ndarray | None = None
         """Adaptive sampling (curriculum.py): the (yaw, pitch) cell distribution new layouts use."""
+        self.layout_options: dict = {}
+        """Diagnostics: more of ``stones.make_layout``'s arguments for new layouts (``fixed``, ``n_flat``)."""
         self.cell = np.full((n, N_STONES), -1)  # each stone's (yaw, pitch) cell; -1: the flat start
         self.cell_reached = np.zeros(GRID * GRID, np.int64)
         """Stones reached, per cell, since the task was made (all rows; read by the sampler)."""
@@ -297,7 +299,7 @@ class StonesTask:
     # ---- reset ------------------------------------------------------------------------------------
     def reset_one(self, i: int, data: mujoco.MjData, rng: np.random.Generator) -> None:
         mujoco.mj_resetData(self.model, data)
-        layout = make_layout(int(self.level[i]), rng, cell_probs=self.cell_probs)
+        layout = make_layout(int(self.level[i]), rng, cell_probs=self.cell_probs, **self.layout_options)
         self.top[i], self.tilt[i], self.stone_yaw[i], self.cell[i] = layout.top, layout.tilt, layout.yaw, layout.cell
         self.stone_pos[i], self.stone_quat[i] = stone_poses(layout)
         # Slot j holds stone j: the window of target 1 (stones -1..n_slots-2, slot n_slots-1

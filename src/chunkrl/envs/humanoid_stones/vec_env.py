@@ -22,11 +22,13 @@ from chunkrl.envs.humanoid_stones.env import XML, HumanoidStonesEnv, load_model,
 from chunkrl.envs.humanoid_stones.physics import BatchPhysics
 from chunkrl.envs.humanoid_stones.stones import N_SLOTS, check_cell_probs
 from chunkrl.envs.humanoid_stones.task import TERMS, StonesTask
+from chunkrl.envs.humanoid_stones.visited import VisitedStarts, VisitedStartsConfig
 
 
 class HumanoidStonesVecEnv(VecEnv):
     def __init__(self, num_envs: int, seed: int = 0, curriculum_level: int = 0, threads: int = 2,
-                 stall_steps: int | None = None, n_slots: int = N_SLOTS, observe_behind: bool = False):
+                 stall_steps: int | None = None, n_slots: int = N_SLOTS, observe_behind: bool = False,
+                 visited: VisitedStartsConfig | None = None):
         if num_envs < 1 or threads < 1:
             raise ValueError("num_envs and threads must be >= 1")
         self.model = load_model(XML, n_slots)  # n_slots: stone bodies (stones.py, "Stone slots")
@@ -40,11 +42,15 @@ class HumanoidStonesVecEnv(VecEnv):
         self._rngs: list[np.random.Generator | None] = [None] * num_envs
         self.physics_seconds = 0.0
         """Wall time spent inside the physics rollout (the rest of step() is Python)."""
+        self.visited = VisitedStarts(visited, seed) if visited is not None and visited.share > 0 else None
+        """Training aid (visited.py): a share of the resets start where earlier episodes had got to."""
 
     def _reset_one(self, i: int) -> None:
         # Same seeding as HumanoidStonesEnv.reset(seed=...): gymnasium's np_random.
         self._rngs[i], _ = gym.utils.seeding.np_random(self._next_seed[i])
         self._next_seed[i] += 1
+        if self.visited is not None and self.visited.maybe_restore(self.physics, self.task, i):
+            return
         self.task.reset_one(i, self._scratch, self._rngs[i])
         self.physics.load(i, self._scratch)
 
@@ -58,11 +64,14 @@ class HumanoidStonesVecEnv(VecEnv):
 
     def step_wait(self):
         t0 = time.perf_counter()
+        target = self.task.target.copy()
         self.physics.step(self._actions)
         self.physics_seconds += time.perf_counter() - t0  # read by benchmarks/humanoid_vec_env.py
         self.task.steps += 1
         obs, reward, terms, fell, truncated, finite = step_outputs(self.task, self.physics, self._actions)
         dones = fell | truncated
+        if self.visited is not None:  # after step_outputs: the stone slots already moved for the new target
+            self.visited.offer(self.physics, self.task, np.flatnonzero((self.task.target != target) & ~dones))
         per_env_terms = terms.tolist()
         stones = (self.task.target - 1).tolist()
         infos = [{"reward_terms": dict(zip(TERMS, r)), "stones_reached": k} for r, k in zip(per_env_terms, stones)]
@@ -92,6 +101,9 @@ class HumanoidStonesVecEnv(VecEnv):
         if attr_name == "cell_outcomes":  # shared by all envs: (stones reached, falls) per (yaw, pitch) cell
             shared = (self.task.cell_reached.copy(), self.task.cell_failed.copy())
             return [shared] * len(self._targets(indices))
+        if attr_name == "visited_counts":  # shared: (snapshots offered, resets restored), visited.py
+            v = self.visited
+            return [(v.offered, v.restored) if v is not None else (0, 0)] * len(self._targets(indices))
         raise AttributeError(f"HumanoidStonesVecEnv has no per-env attribute {attr_name!r}")
 
     def set_attr(self, attr_name, value, indices=None):

@@ -1,0 +1,102 @@
+"""The humanoid walk's hazard per stone, by the number of drawn stones behind it.
+
+A diagnostic (session 17): many deterministic episodes in the batched env, each stone an episode
+goes for counted once it is resolved (passed to the next, or fallen on the way; the stone in
+flight at a 1000-step time-out is not counted), grouped by how many drawn stones lie behind it
+(0: the first drawn stone, gone for from the flat start). ``--fixed`` holds stone dimensions at
+their central bin (which of yaw, pitch, r, tilt_x, tilt_y make the walk fall), ``--n-flat``
+lengthens the flat start (does the hazard follow the drawn stones or the clock). With each
+count also: where the foot nearest the top centre was at arrival (2 steps of contact), relative to the top
+centre in the stone's frame (x forward, the top is 0.5 m x 0.75 m): mean and standard deviation.
+
+    python scripts/stone_hazard.py --policy training/humanoid-behind/model.zip --level 3
+    python scripts/stone_hazard.py --policy ZIP --level 5 --fixed yaw r
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+
+from chunkrl.envs.humanoid_stones.physics import SENSOR_FEET_POS
+from chunkrl.envs.humanoid_stones.stones import DIMENSIONS, N_FLAT, N_STONES
+from chunkrl.envs.humanoid_stones.task import OBS_DIM_BEHIND
+from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
+
+
+def _landing(env, i: int, stone: int) -> tuple[float, float]:
+    """Row i has just arrived on ``stone``: (forward, left) offset of the foot nearest its top centre."""
+    feet = env.physics.sensordata[i, SENSOR_FEET_POS].reshape(2, 3)[:, :2] - env.task.top[i, stone, :2]
+    dx, dy = feet[np.argmin(np.hypot(feet[:, 0], feet[:, 1]))]
+    c, s = np.cos(env.task.stone_yaw[i, stone]), np.sin(env.task.stone_yaw[i, stone])
+    return float(c * dx + s * dy), float(-s * dx + c * dy)
+
+
+def hazard(policy: str, level: int, fixed=(), n_flat: int = N_FLAT, envs: int = 50, steps: int = 4000,
+           seed: int = 999) -> dict:
+    model = PPO.load(policy, device="cpu")
+    env = HumanoidStonesVecEnv(envs, seed=seed, curriculum_level=level,
+                               observe_behind=model.observation_space.shape[0] == OBS_DIM_BEHIND)
+    env.task.layout_options = {"fixed": tuple(fixed), "n_flat": n_flat}
+    passed, failed = np.zeros(N_STONES, np.int64), np.zeros(N_STONES, np.int64)
+    landed = [[] for _ in range(N_STONES)]  # per stone index, (x, y) of the landing foot in the stone frame
+    obs = env.reset()
+    for _ in range(steps):
+        k = env.task.target.copy()
+        with torch.no_grad():
+            action, _ = model.predict(obs, deterministic=True)
+        obs, _, dones, infos = env.step(action)
+        for i in range(envs):
+            if dones[i]:
+                if not infos[i].get("TimeLimit.truncated"):
+                    failed[k[i]] += 1
+            elif env.task.target[i] != k[i]:
+                passed[k[i]] += 1
+                landed[k[i]].append(_landing(env, i, k[i]))
+    env.close()
+    out = {}
+    for behind in range(N_STONES - n_flat):
+        j = n_flat + behind
+        n = int(passed[j] + failed[j])
+        if n:
+            out[str(behind)] = {"attempts": n, "failures": int(failed[j]), "rate": failed[j] / n}
+            if landed[j]:
+                xy = np.array(landed[j])
+                out[str(behind)]["landing_mean"] = xy.mean(axis=0).round(4).tolist()
+                out[str(behind)]["landing_std"] = xy.std(axis=0).round(4).tolist()
+    start = slice(1, n_flat)
+    out["start"] = {"attempts": int(passed[start].sum() + failed[start].sum()), "failures": int(failed[start].sum())}
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--policy", required=True, help="SB3 .zip of a humanoid expert")
+    p.add_argument("--level", type=int, default=5)
+    p.add_argument("--fixed", nargs="*", default=(), choices=DIMENSIONS, help="dimensions held at the central bin")
+    p.add_argument("--n-flat", type=int, default=N_FLAT, help="stones 0 .. n-1 flat (default: the task's)")
+    p.add_argument("--envs", type=int, default=50)
+    p.add_argument("--steps", type=int, default=4000, help="control steps of the whole batch")
+    p.add_argument("--seed", type=int, default=999)
+    p.add_argument("--json", help="also write the table here")
+    a = p.parse_args()
+    torch.set_num_threads(1)
+    h = hazard(a.policy, a.level, a.fixed, a.n_flat, a.envs, a.steps, a.seed)
+    print(f"level {a.level}, fixed {list(a.fixed) or 'none'}, flat start {a.n_flat}: "
+          f"start {h['start']['failures']}/{h['start']['attempts']}")
+    for key, v in h.items():
+        if key != "start" and v["attempts"] >= 5:
+            land = (f"; landed at ({v['landing_mean'][0]:+.3f}, {v['landing_mean'][1]:+.3f}) m, "
+                    f"sd ({v['landing_std'][0]:.3f}, {v['landing_std'][1]:.3f})") if "landing_mean" in v else ""
+            print(f"  {key:>2} drawn behind: {v['failures']:4d} / {v['attempts']:4d} = {v['rate']:.3f}{land}")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump({"args": vars(a), "hazard": h}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
