@@ -97,6 +97,54 @@ def test_a_resume_may_raise_the_curriculum_floor(tmp_path):
             replace(cfg, curriculum_floor=bad)
 
 
+def test_a_resume_may_hold_the_run_at_a_lower_level_without_adaptive_sampling(tmp_path):
+    """--curriculum-floor 2 --curriculum-ceiling 2 --no-adaptive-sampling on --resume of a run at
+    level 4: recorded, the envs train at level 2 from the first roll-out on, and the callback does
+    not step above the ceiling however high the return; a ceiling below the floor is refused."""
+    from collections import deque
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    import pytest
+
+    from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
+    from chunkrl.experts.ppo import _curriculum_callback, preset, read_run_config, train_expert
+
+    run = tmp_path / "run"
+    cfg = replace(preset("humanoid"), hidden=(16,) * 5, n_envs=2, n_steps=64, batch_size=64, n_epochs=1,
+                  total_timesteps=128, checkpoint_every=128, eval_episodes=1, progress_eval_every=0,
+                  bf16_trunks=False, adaptive_sampling=True, curriculum_floor=4)
+    train_expert(cfg, run, progress=False)
+    assert json.loads((run / "curriculum.json").read_text())["level"] == 4
+    train_expert(cfg, run, resume=True, progress=False, total_timesteps=256, curriculum_floor=2,
+                 curriculum_ceiling=2, adaptive_sampling=False, curriculum_threshold=2500.0)
+    saved = read_run_config(run)
+    assert (saved.curriculum_floor, saved.curriculum_ceiling, saved.adaptive_sampling) == (2, 2, False)
+    change = json.loads((run / "config.json").read_text())["changed"][-1]
+    assert change["curriculum_ceiling"] == [5, 2] and change["adaptive_sampling"] == [True, False]
+    assert change["curriculum_threshold"] == [1000.0, 2500.0]
+    assert json.loads((run / "curriculum.json").read_text())["level"] == 2
+    levels = [json.loads(x)["curriculum_level"] for x in (run / "train_log.jsonl").read_text().splitlines()]
+    assert levels == [4, 2]
+
+    venv = HumanoidStonesVecEnv(2, threads=1, curriculum_level=2)
+    cb = _curriculum_callback(tmp_path, replace(preset("humanoid"), curriculum_floor=2, curriculum_ceiling=2))
+    model = SimpleNamespace(ep_info_buffer=deque([{"r": 3000.0, "l": 1000, "stones_reached": 25}] * 30, maxlen=100),
+                            num_timesteps=0, get_env=lambda: venv, logger=None)
+    cb.init_callback(model)
+    cb.on_rollout_end()
+    assert venv.get_attr("curriculum_level") == [2, 2]  # at the ceiling: stay
+    cb = _curriculum_callback(tmp_path, replace(preset("humanoid"), curriculum_floor=2, curriculum_ceiling=3))
+    cb.init_callback(model)
+    cb.on_rollout_end()
+    assert venv.get_attr("curriculum_level") == [3, 3]  # below it: the usual rule
+    for floor, ceiling in ((3, 2), (0, 6)):
+        with pytest.raises(ValueError, match="curriculum_ceiling"):
+            replace(cfg, curriculum_floor=floor, curriculum_ceiling=ceiling)
+    with pytest.raises(ValueError, match="curriculum_threshold"):
+        replace(cfg, curriculum_threshold=0.0)
+
+
 def test_humanoid_preset_carries_the_allsteps_ppo_settings():
     # allsteps.md: Adam eps 1e-5, gradient-norm clip 2.0, no entropy bonus, value coefficient 1,
     # log-std -1.5, gamma 0.99, lambda 0.95, minibatch ~1024 (40 of 1000 per 40k), 10 epochs, 5 x 256.

@@ -37,7 +37,7 @@ def cmd_train_expert(args) -> int:
     ref = train_expert(cfg, Path(args.out), resume=args.resume, progress=not args.no_progress,
                        total_timesteps=args.timesteps, progress_eval_every=args.progress_eval_every,
                        progress_eval_levels=tuple(args.progress_eval_levels) if args.progress_eval_levels else None,
-                       adaptive_sampling=True if args.adaptive_sampling else None,
+                       adaptive_sampling=args.adaptive_sampling,
                        adaptive_normalise=args.adaptive_normalise, adaptive_target=args.adaptive_target,
                        adaptive_sharpness=args.adaptive_sharpness, ent_coef=args.ent_coef,
                        mirror_coef=args.mirror_coef, mirror_fraction=args.mirror_fraction,
@@ -45,7 +45,9 @@ def cmd_train_expert(args) -> int:
                        observe_behind=True if args.observe_behind else None,
                        learning_rate=args.learning_rate, lr_min=args.lr_min,
                        action_std_reset=args.reset_action_std, visited_starts=args.visited_starts,
-                       visited_min_target=args.visited_min_target)
+                       visited_min_target=args.visited_min_target,
+                       curriculum_ceiling=args.curriculum_ceiling,
+                       curriculum_threshold=args.curriculum_threshold)
     e = ref["expert"]
     print(f"expert {args.task}: mean {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "
           f"{e['episodes']} episodes; reference ({ref['reference_policy']}) {ref['reference']['mean']:.1f}; "
@@ -388,9 +390,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "default: the task preset, humanoid 2M); on --resume, recorded as a change")
     t.add_argument("--progress-eval-levels", type=int, nargs="+", metavar="L",
                    help="humanoid: curriculum levels evaluated besides the current one and the hardest")
-    t.add_argument("--adaptive-sampling", action="store_true",
+    t.add_argument("--adaptive-sampling", action=argparse.BooleanOptionalAction, default=None,
                    help="humanoid: draw each stone's (yaw, pitch) cell where the policy succeeds ~85%% of the time "
-                        "(envs/humanoid_stones/curriculum.py); r and tilts from the curriculum level")
+                        "(envs/humanoid_stones/curriculum.py); r and tilts from the curriculum level; "
+                        "--no-adaptive-sampling: every dimension uniform over the level's bins; on --resume, "
+                        "recorded as a change")
     t.add_argument("--adaptive-normalise", action=argparse.BooleanOptionalAction, default=None,
                    help="humanoid, adaptive sampling: score each cell by its success over the best cell's "
                         "(ALLSTEPS's normalised value; the preset's default for new runs); --no-adaptive-normalise: "
@@ -415,6 +419,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--curriculum-floor", type=int, metavar="L",
                    help="humanoid: the lowest curriculum level trained at (default 0); on --resume, "
                         "recorded as a change")
+    t.add_argument("--curriculum-ceiling", type=int, metavar="L",
+                   help="humanoid: the highest curriculum level trained at (default 5; with --curriculum-floor L "
+                        "it holds the run at level L); on --resume, recorded as a change")
+    t.add_argument("--curriculum-threshold", type=float, metavar="R",
+                   help="humanoid: the mean training return above which the curriculum steps up (default "
+                        "1000, ALLSTEPS's); on --resume, recorded as a change")
     t.add_argument("--n-epochs", type=_positive_int, metavar="K",
                    help="PPO epochs per update (default: the task preset, 10); on --resume, recorded as a change")
     t.add_argument("--gamma", type=float, metavar="G",

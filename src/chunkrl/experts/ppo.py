@@ -75,6 +75,14 @@ class PPOExpertConfig:
     the walk stayed at level 3 from 47.5M to 81.6M steps, its r and tilts (+-12 deg) short of the
     level-5 ranges (+-20 deg) it is judged at, while adaptive sampling already draws yaw and
     pitch from their full ranges. The floor trains r and tilts where the expert is judged."""
+    curriculum_ceiling: int = MAX_LEVEL
+    """The highest level the curriculum trains at; a resume may lower it (``--curriculum-ceiling``)
+    and the envs train at min(level, ceiling) from the first roll-out on. With the floor it holds a
+    run at one level: a walk can master an easy level before ``curriculum_threshold`` moves it
+    on. Why (session 18): the curriculum stepped up at a training return of 1000 (~300 steps of
+    tall bonus), long before the walk was robust, and from 81.6M the floor held it at level 5, where
+    it falls within ~4 drawn stones; at 126.6M it fell in 55 % of 1000-step level-1 episodes
+    (yaw, pitch, tilts within one bin of flat) and never at level 0."""
     normalize_reward: bool = False
     """Train on rewards divided by the running std of the discounted return (SB3 VecNormalize,
     no observation normalisation). The critic then learns V / scale; ``value_scale.json`` holds
@@ -177,6 +185,13 @@ class PPOExpertConfig:
             raise ValueError(f"curriculum_floor must be in 0..{MAX_LEVEL}, got {self.curriculum_floor}")
         if self.curriculum_floor and not self.curriculum:
             raise ValueError("curriculum_floor needs the humanoid's curriculum (curriculum=True)")
+        if not self.curriculum_floor <= self.curriculum_ceiling <= MAX_LEVEL:
+            raise ValueError(f"curriculum_ceiling must be in curriculum_floor..{MAX_LEVEL} "
+                             f"({self.curriculum_floor}..{MAX_LEVEL}), got {self.curriculum_ceiling}")
+        if self.curriculum_ceiling != MAX_LEVEL and not self.curriculum:
+            raise ValueError("curriculum_ceiling needs the humanoid's curriculum (curriculum=True)")
+        if not self.curriculum_threshold > 0:
+            raise ValueError(f"curriculum_threshold must be > 0, got {self.curriculum_threshold}")
         if not 0 < self.mirror_fraction <= 1:
             raise ValueError(f"mirror_fraction must be in (0, 1], got {self.mirror_fraction}")
         if not (self.learning_rate > 0 and 0 <= self.lr_min <= self.learning_rate):
@@ -461,7 +476,7 @@ def _curriculum_callback(out: Path, cfg: PPOExpertConfig):
             level = int(self.training_env.get_attr("curriculum_level")[0])
             stones = np.mean([e.get("stones_reached", 0) for e in buf]) if buf else 0.0
             if (len(buf) >= 20 and np.mean([e["r"] for e in buf]) > cfg.curriculum_threshold
-                    and stones >= cfg.curriculum_min_stones and level < MAX_LEVEL):
+                    and stones >= cfg.curriculum_min_stones and level < cfg.curriculum_ceiling):
                 level += 1
                 self.training_env.set_attr("curriculum_level", level)
                 self.model.ep_info_buffer.clear()  # judge the new level on its own episodes
@@ -643,7 +658,8 @@ def _segments_wall(log: list[dict]) -> float:
 RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_levels", "adaptive_sampling",
                     "adaptive_normalise", "adaptive_target", "adaptive_sharpness", "ent_coef", "mirror_coef",
                     "mirror_fraction", "n_epochs", "curriculum_floor", "gamma", "observe_behind", "learning_rate",
-                    "lr_min", "action_std_reset", "visited_starts", "visited_min_target")
+                    "lr_min", "action_std_reset", "visited_starts", "visited_min_target",
+                    "curriculum_ceiling", "curriculum_threshold")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 
@@ -687,7 +703,7 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
     if cfg.curriculum and (out / "curriculum.json").is_file():
         level = int(json.loads((out / "curriculum.json").read_text())["level"])
     if cfg.curriculum:
-        level = max(level, cfg.curriculum_floor)
+        level = min(max(level, cfg.curriculum_floor), cfg.curriculum_ceiling)
     venv = make_vec(cfg, level)
     ckpt = out / "model.zip"
     norm_path = out / "vecnormalize.pkl"
