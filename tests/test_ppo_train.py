@@ -309,6 +309,24 @@ def test_thread_chooser_is_not_thrown_by_one_stalled_update():
     assert picks[2:] == [2] * 10  # an average would have held it on one thread after the stall
 
 
+def test_thread_chooser_takes_two_threads_back_at_the_first_good_re_timing():
+    from chunkrl.experts.ppo import ThreadChooser
+
+    tc = ThreadChooser(2, explore_every=5)
+    speed = {1: 3.0, 2: 20.0}  # another process holds a core
+    for _ in range(12):
+        tc.record(speed[tc.choose()])
+    assert tc.current == 1
+    speed = {1: 3.0, 2: 1.0}  # it has gone
+    picks = []
+    for _ in range(8):
+        k = tc.choose()
+        picks.append(k)
+        tc.record(speed[k])
+    first = picks.index(2)  # the next every-5th re-timing
+    assert first < 5 and picks[first:first + 4] == [2] * 4  # kept (old times: back to 1 at once)
+
+
 def test_reward_normalised_expert_gives_v_o_in_return_units(tmp_path):
     # The critic learns V / scale; load_expert must hand Eq. 5.1 the value in return units.
     from dataclasses import replace

@@ -315,7 +315,8 @@ class ThreadChooser:
     Each setting's time is the lower median of its last ``window`` updates, so one stalled
     update (the trainer paused for a benchmark, a burst of other work) does not decide:
     with an average (sessions 4-6) a single 64 s update held the run on one thread, 7.2 s
-    per update instead of ~5.2 s, for tens of updates after the stall (session 7)."""
+    per update instead of ~5.2 s, for tens of updates after the stall (session 7). A re-timing
+    starts its setting's window afresh, so one good re-timing takes it back."""
 
     def __init__(self, n: int, explore_every: int = 20, window: int = 3):
         self.options = sorted({1, max(1, int(n))})
@@ -336,7 +337,11 @@ class ThreadChooser:
         if untried:
             self.current = untried[0]
         elif len(self.options) > 1 and self.count % self.explore_every == 0:
-            self.current = max(self.options, key=self.seconds)  # re-time the slower one
+            # re-time the slower one afresh: its old times are from a busier machine, and with
+            # them kept a lower median of 3 needed two re-timings (40 updates, ~10 min at 2 threads
+            # 6.5 s against 1 thread 11.3 s per update, session 18) to take two threads back
+            self.current = max(self.options, key=self.seconds)
+            self.history[self.current].clear()
         else:
             self.current = min(self.options, key=self.seconds)
         return self.current
