@@ -117,12 +117,12 @@ def test_a_resume_may_hold_the_run_at_a_lower_level_without_adaptive_sampling(tm
     train_expert(cfg, run, progress=False)
     assert json.loads((run / "curriculum.json").read_text())["level"] == 4
     train_expert(cfg, run, resume=True, progress=False, total_timesteps=256, curriculum_floor=2,
-                 curriculum_ceiling=2, adaptive_sampling=False, curriculum_threshold=2500.0)
+                 curriculum_ceiling=2, adaptive_sampling=False, curriculum_threshold=3000.0)
     saved = read_run_config(run)
     assert (saved.curriculum_floor, saved.curriculum_ceiling, saved.adaptive_sampling) == (2, 2, False)
     change = json.loads((run / "config.json").read_text())["changed"][-1]
     assert change["curriculum_ceiling"] == [5, 2] and change["adaptive_sampling"] == [True, False]
-    assert change["curriculum_threshold"] == [1000.0, 2500.0]
+    assert change["curriculum_threshold"] == [2500.0, 3000.0]
     assert json.loads((run / "curriculum.json").read_text())["level"] == 2
     levels = [json.loads(x)["curriculum_level"] for x in (run / "train_log.jsonl").read_text().splitlines()]
     assert levels == [4, 2]

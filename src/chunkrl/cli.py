@@ -424,7 +424,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "it holds the run at level L); on --resume, recorded as a change")
     t.add_argument("--curriculum-threshold", type=float, metavar="R",
                    help="humanoid: the mean training return above which the curriculum steps up (default "
-                        "1000, ALLSTEPS's); on --resume, recorded as a change")
+                        "2500; ALLSTEPS: 1000); on --resume, recorded as a change")
     t.add_argument("--n-epochs", type=_positive_int, metavar="K",
                    help="PPO epochs per update (default: the task preset, 10); on --resume, recorded as a change")
     t.add_argument("--gamma", type=float, metavar="G",

@@ -59,6 +59,9 @@ class PPOExpertConfig:
     curriculum: bool = False
     """Humanoid: start at level 0, step up when the mean training return exceeds curriculum_threshold."""
     curriculum_threshold: float = 1000.0
+    """ALLSTEPS's 1000; the humanoid preset 2500 (session 18: a walk held at level 2 from 126.6M
+    took its deterministic level-2 fall rate from 0.95 to 0.1 in 5.4M steps, its training return
+    1270 -> 2400; README, session 18)."""
     stall_steps: int | None = None
     """Humanoid training only: end an episode (as a fall, no bootstrap) after this many steps
     without a new stone. 300 steps was too weak a push off the standing optimum: at gamma 0.99
@@ -246,6 +249,8 @@ PRESETS: dict[str, PPOExpertConfig] = {
         adam_eps=1e-5, max_grad_norm=2.0, ent_coef=0.0, vf_coef=1.0,
         log_std_init=-1.5, curriculum=True, stall_steps=120, checkpoint_every=200_000, eval_episodes=20,
         progress_eval_every=2_000_000, adaptive_normalise=True,
+        # step up once a level is nearly mastered, not at ALLSTEPS's 1000 (curriculum_ceiling, why)
+        curriculum_threshold=2500.0,
         update_threads=2, bf16_trunks=True, fused_adam=True),
     "pointmass": PPOExpertConfig(
         task="pointmass", hidden=(256, 256, 256), total_timesteps=2_000_000, n_envs=8, n_steps=1024,
