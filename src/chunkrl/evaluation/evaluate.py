@@ -113,16 +113,14 @@ def failures_by_drawn_behind(episodes: list[EpisodeLog]) -> dict:
     stone (stone N_FLAT, gone for from the flat start), "1" the next, ...; "start": stones
     1 .. N_FLAT - 1.
 
-    Why (session 17, envs/humanoid_stones/visited.py): the walk's hazard per stone grows with
-    the drawn stones behind it (126.6M, level 3, deterministic, 50 batched envs: 0.000, 0.007,
-    0.064, 0.22, 0.28, 0.31 for 0..5 behind; level 5: 0.000, 0.16, 0.34, 0.54, 0.65, 0.67),
-    while training episodes seldom get past 1 or 2."""
+    Why: the walk's hazard per stone grows with the drawn stones behind it, while training
+    episodes seldom get past 1 or 2 (the numbers: envs/humanoid_stones/visited.py, README
+    sessions 17-18; ``scripts/stone_hazard.py`` counts the same over many batched episodes)."""
     from chunkrl.envs.humanoid_stones.stones import N_FLAT
 
     def classify(dz):
         behind = np.arange(1, len(dz) + 1) - N_FLAT  # entry j is stone j + 1
-        kind = np.array([DRAWN_BEHIND_KINDS[min(b, 5) + 1] if b >= 0 else "start" for b in behind], dtype=object)
-        return kind
+        return np.array([DRAWN_BEHIND_KINDS[min(b, 5) + 1] if b >= 0 else "start" for b in behind], dtype=object)
 
     return _failures_by(episodes, lambda e: e.stone_dz, classify, DRAWN_BEHIND_KINDS)
 

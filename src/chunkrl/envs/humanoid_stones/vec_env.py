@@ -64,7 +64,7 @@ class HumanoidStonesVecEnv(VecEnv):
 
     def step_wait(self):
         t0 = time.perf_counter()
-        target = self.task.target.copy()
+        target = self.task.target.copy() if self.visited is not None else None  # arrivals, for visited starts
         self.physics.step(self._actions)
         self.physics_seconds += time.perf_counter() - t0  # read by benchmarks/humanoid_vec_env.py
         self.task.steps += 1
