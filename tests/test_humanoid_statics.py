@@ -1,0 +1,88 @@
+"""The one-foot statics (envs/humanoid_stones/statics.py): the torques it finds must hold the pose."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from chunkrl.envs.humanoid_stones.env import XML
+from chunkrl.envs.humanoid_stones.physics import load_model
+from chunkrl.envs.humanoid_stones.statics import SOLE_CENTRE, OneFootStatics, climb_hip_height
+
+
+@pytest.fixture(scope="module")
+def statics():
+    return OneFootStatics(XML)
+
+
+def test_the_foot_carries_the_weight_and_the_t_pose_centre_of_pressure_is_the_body_midline(statics):
+    load = statics.load(statics.pose(0.0, 0.0, np.zeros(21)))
+    np.testing.assert_allclose(load.force, [0.0, 0.0, statics.mass * 9.81], atol=1e-6)
+    assert load.hip_height == pytest.approx(0.34 + 0.39 + 0.12)
+    # Upright and symmetric, the weight acts on the midline, 0.09 m left of the right hip
+    # (humanoid.xml), and a little ahead of the sole centre's x; not a pose one foot holds.
+    assert load.cop[1] == pytest.approx(0.09, abs=1e-6)
+    assert not load.cop_inside()
+
+
+@pytest.fixture(scope="module")
+def held(statics):
+    return statics.hold_capacity(0.6, restarts=2, rng=np.random.default_rng(1))
+
+
+def test_the_pose_found_meets_its_constraints(held):
+    ratio, load, _ = held
+    assert ratio <= 1.0 and load.peak == ratio
+    assert abs(load.hip_height - 0.6) < 1e-4 and np.abs(load.foot_tilt).max() < 1e-4
+    assert load.cop_inside(1e-4) and load.leg_gap >= -1e-4
+
+
+def test_the_torques_and_the_foot_wrench_give_zero_acceleration(statics, held):
+    """Exact: the hinge torques as controls, the foot wrench as an applied force, no constraints."""
+    _, load, qpos = held
+    m = statics.model  # constraints disabled
+    accel = {}
+    for scale in (1.0, 0.9):
+        d = mujoco.MjData(m)
+        d.qpos[:] = qpos
+        mujoco.mj_kinematics(m, d)
+        p = d.xpos[statics.foot] + d.xmat[statics.foot].reshape(3, 3) @ SOLE_CENTRE
+        mujoco.mj_comPos(m, d)
+        # xfrc_applied acts at the body's centre of mass: move the moment there from the sole.
+        d.xfrc_applied[statics.foot, :3] = load.force
+        d.xfrc_applied[statics.foot, 3:] = load.moment + np.cross(p - d.xipos[statics.foot], load.force)
+        d.ctrl[:] = scale * load.ratio
+        mujoco.mj_forward(m, d)
+        accel[scale] = np.abs(d.qacc).max()
+    assert accel[1.0] < 1e-6 < 1.0 < accel[0.9], accel
+
+
+def test_the_torques_found_hold_the_pose_on_a_stone_and_none_do_not(statics, held):
+    """Coarse: in the simulator, with contacts; soft contact settles by ~1 deg in 0.125 s."""
+    _, load, qpos = held
+    model = load_model(XML, n_slots=1, sensors=False)
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(model, data)
+    sole = data.xpos[statics.foot] + data.xmat[statics.foot].reshape(3, 3) @ SOLE_CENTRE
+    change = {}
+    for scale in (1.0, 0.0):
+        d = mujoco.MjData(model)
+        d.qpos[:] = qpos
+        d.mocap_pos[0] = sole - [0.0, 0.0, 0.125]  # a flat stone's top at the sole
+        d.ctrl[:] = scale * load.ratio  # torque = gear x ctrl
+        for _ in range(30):  # 0.125 s
+            mujoco.mj_step(model, d)
+        change[scale] = np.degrees(np.abs(d.qpos[statics.hinge_qpos] - qpos[statics.hinge_qpos]).max())
+    assert change[1.0] < 3.0 and change[0.0] > 4 * change[1.0], change
+
+
+def test_climb_hip_height_and_bad_input(statics):
+    assert climb_hip_height(0.51, 0.3, 0.95) == pytest.approx(np.sqrt(0.95 ** 2 - 0.09) - 0.51)
+    with pytest.raises(ValueError):
+        climb_hip_height(0.5, 1.0, 0.9)
+    with pytest.raises(ValueError):
+        statics.hold_capacity(1.2)
+    with pytest.raises(ValueError):
+        OneFootStatics(XML, foot="middle")
