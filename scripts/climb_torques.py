@@ -1,0 +1,139 @@
+"""How hard the walk pushes on the big steps up: the leading leg's torques after arriving high (session 19).
+
+``scripts/climb_statics.py`` found that holding the body on one bent leg at the hip heights
+of a big step up needs ~0.8-0.87 of the support hip_y and knee limits. This script asks whether
+the walk uses that much: many deterministic episodes in the batched env; at each arrival on a
+stone more than ``--dz`` m above the one before (the target advances after 2 steps of contact),
+the leading foot is the one nearest the new stone's top centre, and over the next ``--window``
+control steps (or until the episode ends) the script records both legs' hip_y, knee and ankle
+actions (torque = limit x action; positive is hip and knee extension and pointing the toes,
+humanoid.xml) and the root's height above the new stone. Each climb is then resolved: passed
+(the next stone touched) or fallen. Printed per outcome and joint: mean action, the shares of
+steps at >= 0.95 and <= -0.95 (saturated), the mean over climbs of the window's largest action and
+the share of climbs where it reaches 0.8; and the lowest root height.
+
+    python scripts/climb_torques.py --policy training/humanoid-mastery/model.zip --level 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+
+from chunkrl.envs.humanoid_stones.physics import SENSOR_FEET_POS, SENSOR_ROOT_POS
+from chunkrl.envs.humanoid_stones.task import OBS_DIM_BEHIND
+from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
+
+JOINTS = ("hip_y", "knee", "ankle")
+SIDES = ("right", "left")  # the sensors' foot order
+
+
+def climbs(policy: str, level: int, dz_min: float = 0.3, window: int = 45, envs: int = 50, steps: int = 4000,
+           seed: int = 999) -> list[dict]:
+    model = PPO.load(policy, device="cpu")
+    env = HumanoidStonesVecEnv(envs, seed=seed, curriculum_level=level,
+                               observe_behind=model.observation_space.shape[0] == OBS_DIM_BEHIND)
+    names = [env.physics.model.actuator(a).name for a in range(env.physics.model.nu)]
+    cols = {foot: [names.index(f"{side}_{j}") for j in JOINTS] for foot, side in enumerate(SIDES)}
+    open_climb: list[dict | None] = [None] * envs
+    done_climbs = []
+    obs = env.reset()
+    for _ in range(steps):
+        k = env.task.target.copy()
+        with torch.no_grad():
+            action, _ = model.predict(obs, deterministic=True)
+        for i in range(envs):
+            c = open_climb[i]
+            if c is not None and len(c["lead_knee"]) < window:
+                for role, foot in (("lead", c["foot"]), ("trail", 1 - c["foot"])):
+                    for j, col in zip(JOINTS, cols[foot]):
+                        c[f"{role}_{j}"].append(float(action[i, col]))
+        obs, _, dones, infos = env.step(action)
+        for i in range(envs):
+            c = open_climb[i]
+            if dones[i]:
+                if c is not None:
+                    if not infos[i].get("TimeLimit.truncated"):
+                        c["outcome"] = "fell"
+                        done_climbs.append(c)
+                    open_climb[i] = None
+                continue
+            if c is not None and len(c["root_above"]) < window:
+                c["root_above"].append(float(env.physics.sensordata[i, SENSOR_ROOT_POS][2] - c["top_z"]))
+            if env.task.target[i] != k[i]:  # arrived on stone k[i]
+                if c is not None:
+                    c["outcome"] = "passed"
+                    done_climbs.append(c)
+                    open_climb[i] = None
+                s = k[i]
+                top = env.task.top[i]
+                if s >= 1 and top[s, 2] - top[s - 1, 2] > dz_min:
+                    feet = env.physics.sensordata[i, SENSOR_FEET_POS].reshape(2, 3)
+                    foot = int(np.argmin(np.linalg.norm(feet[:, :2] - top[s, :2], axis=1)))
+                    open_climb[i] = {"dz": float(top[s, 2] - top[s - 1, 2]), "foot": foot, "top_z": float(top[s, 2]),
+                                     "root_above": [], **{f"{r}_{j}": [] for r in ("lead", "trail") for j in JOINTS}}
+    env.close()
+    return done_climbs
+
+
+BANDS = ((0.30, 0.38), (0.38, 0.52))  # m: pitch +24..+32 deg and +32..+40 deg at r 0.65-0.8, about
+
+
+def summary(done: list[dict], band: tuple[float, float] | None = None) -> dict:
+    """Per outcome, the climbs' action statistics; ``band`` (lo, hi) keeps the climbs with lo < dz <= hi."""
+    if band is not None:
+        done = [c for c in done if band[0] < c["dz"] <= band[1]]
+    out = {}
+    for outcome in ("passed", "fell"):
+        cs = [c for c in done if c["outcome"] == outcome]
+        if not cs:
+            continue
+        out[outcome] = {"climbs": len(cs), "dz_mean": float(np.mean([c["dz"] for c in cs])),
+                        "steps_recorded_mean": float(np.mean([len(c["lead_knee"]) for c in cs])),
+                        "root_above_min_mean": float(np.mean([min(c["root_above"]) for c in cs if c["root_above"]]))}
+        for key in (f"{r}_{j}" for r in ("lead", "trail") for j in JOINTS):
+            a = np.concatenate([c[key] for c in cs])
+            peak = [max(c[key]) for c in cs if c[key]]
+            out[outcome][key] = {"mean": float(a.mean()), "saturated": float((a >= 0.95).mean()),
+                                 "saturated_negative": float((a <= -0.95).mean()),
+                                 "peak_mean": float(np.mean(peak)), "peak_over_0.8": float(np.mean(np.array(peak) >= 0.8))}
+    return out
+
+
+def _print_outcome(outcome: str, v: dict) -> None:
+    print(f"  {outcome}: {v['climbs']} climbs (dz {v['dz_mean']:.2f} m), lowest root {v['root_above_min_mean']:.2f} m "
+          f"above the stone; mean action (share >= 0.95, <= -0.95):")
+    for key in (f"{r}_{j}" for r in ("lead", "trail") for j in JOINTS):
+        print(f"    {key:12s} {v[key]['mean']:+.2f} ({v[key]['saturated']:.0%}, {v[key]['saturated_negative']:.0%}); "
+              f"peak per climb {v[key]['peak_mean']:+.2f}, >= 0.8 in {v[key]['peak_over_0.8']:.0%} of climbs")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--policy", required=True, help="SB3 .zip of a humanoid expert")
+    p.add_argument("--level", type=int, default=5)
+    p.add_argument("--dz", type=float, default=0.3, help="a climb: a stone this much (m) above the one before")
+    p.add_argument("--window", type=int, default=45, help="control steps recorded after arrival")
+    p.add_argument("--envs", type=int, default=50)
+    p.add_argument("--steps", type=int, default=4000, help="control steps of the whole batch")
+    p.add_argument("--seed", type=int, default=999)
+    p.add_argument("--json", help="also write the summary here")
+    a = p.parse_args()
+    torch.set_num_threads(1)
+    done = climbs(a.policy, a.level, a.dz, a.window, a.envs, a.steps, a.seed)
+    s = {"all": summary(done), **{f"dz {lo:.2f}-{hi:.2f}": summary(done, (lo, hi)) for lo, hi in BANDS}}
+    for name, part in s.items():
+        print(f"level {a.level}, climbs of more than {a.dz} m ({name}), {a.window} steps after arrival:")
+        for outcome, v in part.items():
+            _print_outcome(outcome, v)
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump({"args": vars(a), "summary": s}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
