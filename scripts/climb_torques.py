@@ -7,7 +7,9 @@ stone more than ``--dz`` m above the one before (the target advances after 2 ste
 the leading foot is the one nearest the new stone's top centre, and over the next ``--window``
 control steps (or until the episode ends) the script records both legs' hip_y, knee and ankle
 actions (torque = limit x action; positive is hip and knee extension and pointing the toes,
-humanoid.xml) and the root's height above the new stone. Each climb is then resolved: passed
+humanoid.xml) and the root's height above the new stone; at arrival, the leading foot's forward
+offset from the top centre, its ankle's height above the top (0.12 m flat on it; below 0, the
+foot is on the stone's side) and the root's forward speed. Each climb is then resolved: passed
 (the next stone touched) or fallen. Printed per outcome and joint: mean action, the shares of
 steps at >= 0.95 and <= -0.95 (saturated), the mean over climbs of the window's largest action and
 the share of climbs where it reaches 0.8; and the lowest root height.
@@ -74,7 +76,14 @@ def climbs(policy: str, level: int, dz_min: float = 0.3, window: int = 45, envs:
                 if s >= 1 and top[s, 2] - top[s - 1, 2] > dz_min:
                     feet = env.physics.sensordata[i, SENSOR_FEET_POS].reshape(2, 3)
                     foot = int(np.argmin(np.linalg.norm(feet[:, :2] - top[s, :2], axis=1)))
+                    dx, dy = feet[foot, :2] - top[s, :2]
+                    yaw = env.task.stone_yaw[i, s]
                     open_climb[i] = {"dz": float(top[s, 2] - top[s - 1, 2]), "foot": foot, "top_z": float(top[s, 2]),
+                                     # the leading foot's forward offset from the top centre, the stone's frame
+                                     "landing_x": float(np.cos(yaw) * dx + np.sin(yaw) * dy),
+                                     "vx": float(obs[i, 1]),  # root forward velocity (yaw frame) at arrival
+                                     # the leading ankle's height above the top (flat on it: 0.12 m)
+                                     "landing_z": float(feet[foot, 2] - top[s, 2]),
                                      "root_above": [], **{f"{r}_{j}": [] for r in ("lead", "trail") for j in JOINTS}}
     env.close()
     return done_climbs
@@ -94,7 +103,12 @@ def summary(done: list[dict], band: tuple[float, float] | None = None) -> dict:
             continue
         out[outcome] = {"climbs": len(cs), "dz_mean": float(np.mean([c["dz"] for c in cs])),
                         "steps_recorded_mean": float(np.mean([len(c["lead_knee"]) for c in cs])),
-                        "root_above_min_mean": float(np.mean([min(c["root_above"]) for c in cs if c["root_above"]]))}
+                        "root_above_min_mean": float(np.mean([min(c["root_above"]) for c in cs if c["root_above"]])),
+                        "landing_x_mean": float(np.mean([c["landing_x"] for c in cs])),
+                        "landing_x_std": float(np.std([c["landing_x"] for c in cs])),
+                        "vx_mean": float(np.mean([c["vx"] for c in cs])),
+                        "landing_z_mean": float(np.mean([c["landing_z"] for c in cs])),
+                        "landing_z_below_top": float(np.mean([c["landing_z"] < 0.0 for c in cs]))}
         for key in (f"{r}_{j}" for r in ("lead", "trail") for j in JOINTS):
             a = np.concatenate([c[key] for c in cs])
             peak = [max(c[key]) for c in cs if c[key]]
@@ -104,9 +118,26 @@ def summary(done: list[dict], band: tuple[float, float] | None = None) -> dict:
     return out
 
 
+LANDING_EDGES = (-0.6, -0.3, -0.25, -0.2, -0.15, -0.1, 0.3)  # m, the leading ankle from the top centre
+
+
+def pass_rate_by_landing(done: list[dict], edges=LANDING_EDGES) -> list[dict]:
+    """The climbs' pass rate by where the leading ankle landed (forward of the top centre; the top's back edge is at -0.25 m)."""
+    out = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        cs = [c for c in done if lo <= c["landing_x"] < hi]
+        if cs:
+            out.append({"landing_x": [lo, hi], "climbs": len(cs),
+                        "passed": sum(c["outcome"] == "passed" for c in cs),
+                        "rate": sum(c["outcome"] == "passed" for c in cs) / len(cs)})
+    return out
+
+
 def _print_outcome(outcome: str, v: dict) -> None:
-    print(f"  {outcome}: {v['climbs']} climbs (dz {v['dz_mean']:.2f} m), lowest root {v['root_above_min_mean']:.2f} m "
-          f"above the stone; mean action (share >= 0.95, <= -0.95):")
+    print(f"  {outcome}: {v['climbs']} climbs (dz {v['dz_mean']:.2f} m), landed {v['landing_x_mean']:+.3f} m "
+          f"(sd {v['landing_x_std']:.3f}) from the top centre, ankle {v['landing_z_mean']:+.3f} m above the top "
+          f"(below it in {v['landing_z_below_top']:.0%}), at {v['vx_mean']:.2f} m/s, lowest root "
+          f"{v['root_above_min_mean']:.2f} m above the stone; mean action (share >= 0.95, <= -0.95):")
     for key in (f"{r}_{j}" for r in ("lead", "trail") for j in JOINTS):
         print(f"    {key:12s} {v[key]['mean']:+.2f} ({v[key]['saturated']:.0%}, {v[key]['saturated_negative']:.0%}); "
               f"peak per climb {v[key]['peak_mean']:+.2f}, >= 0.8 in {v[key]['peak_over_0.8']:.0%} of climbs")
@@ -130,6 +161,12 @@ def main() -> None:
         print(f"level {a.level}, climbs of more than {a.dz} m ({name}), {a.window} steps after arrival:")
         for outcome, v in part.items():
             _print_outcome(outcome, v)
+    by_landing = pass_rate_by_landing(done)
+    print("pass rate by the leading ankle's landing (m forward of the top centre; the back edge is at -0.25):")
+    for row in by_landing:
+        print(f"  [{row['landing_x'][0]:+.2f}, {row['landing_x'][1]:+.2f}): {row['passed']:4d} / {row['climbs']:4d} = "
+              f"{row['rate']:.2f}")
+    s["pass_rate_by_landing"] = by_landing
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"args": vars(a), "summary": s}, f, indent=1)

@@ -86,3 +86,45 @@ def test_climb_hip_height_and_bad_input(statics):
         statics.hold_capacity(1.2)
     with pytest.raises(ValueError):
         OneFootStatics(XML, foot="middle")
+
+
+def _script(name: str):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_climb_torques_summary_counts_by_outcome_and_band():
+    ct = _script("climb_torques")
+
+    def climb(dz, outcome, knee, landing_x=-0.1):
+        series = {f"{r}_{j}": list(knee) for r in ("lead", "trail") for j in ct.JOINTS}
+        return {"dz": dz, "outcome": outcome, "landing_x": landing_x, "vx": 1.0, "landing_z": 0.12,
+                "root_above": [0.9, 0.8], **series}
+
+    done = [climb(0.32, "passed", [0.5, 0.96]), climb(0.34, "fell", [0.2, 0.3], -0.3),
+            climb(0.45, "fell", [-0.96, 0.85], -0.25)]
+    s = ct.summary(done)
+    assert s["passed"]["climbs"] == 1 and s["fell"]["climbs"] == 2
+    assert s["passed"]["lead_knee"]["saturated"] == 0.5 and s["passed"]["lead_knee"]["peak_over_0.8"] == 1.0
+    assert s["fell"]["lead_knee"]["saturated_negative"] == 0.25
+    assert s["fell"]["lead_knee"]["peak_mean"] == pytest.approx((0.3 + 0.85) / 2)
+    assert s["fell"]["landing_x_mean"] == pytest.approx(-0.275)
+    low = ct.summary(done, (0.30, 0.38))
+    assert low["fell"]["climbs"] == 1 and low["fell"]["lead_knee"]["peak_over_0.8"] == 0.0
+    assert "passed" not in ct.summary(done, (0.38, 0.52))
+
+
+def test_climb_pass_rate_by_landing():
+    ct = _script("climb_torques")
+    done = [{"landing_x": x, "outcome": o} for x, o in
+            [(-0.35, "fell"), (-0.32, "fell"), (-0.31, "passed"), (-0.12, "passed"), (-0.11, "fell"), (0.05, "passed")]]
+    rows = ct.pass_rate_by_landing(done)
+    assert [r["climbs"] for r in rows] == [3, 2, 1]
+    assert [r["rate"] for r in rows] == pytest.approx([1 / 3, 0.5, 1.0])
+    assert rows[0]["landing_x"] == [-0.6, -0.3]
