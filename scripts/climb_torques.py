@@ -167,6 +167,9 @@ def main() -> None:
         print(f"  [{row['landing_x'][0]:+.2f}, {row['landing_x'][1]:+.2f}): {row['passed']:4d} / {row['climbs']:4d} = "
               f"{row['rate']:.2f}")
     s["pass_rate_by_landing"] = by_landing
+    x, v = np.array([c["landing_x"] for c in done]), np.array([c["vx"] for c in done])
+    s["landing_x_vs_vx_correlation"] = float(np.corrcoef(x, v)[0, 1]) if len(done) > 2 else None
+    print(f"correlation of the landing with the forward speed at arrival: {s['landing_x_vs_vx_correlation']:+.2f}")
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"args": vars(a), "summary": s}, f, indent=1)
