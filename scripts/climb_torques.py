@@ -9,7 +9,8 @@ control steps (or until the episode ends) the script records both legs' hip_y, k
 actions (torque = limit x action; positive is hip and knee extension and pointing the toes,
 humanoid.xml) and the root's height above the new stone; at arrival, the leading foot's forward
 offset from the top centre, its ankle's height above the top (0.12 m flat on it; below 0, the
-foot is on the stone's side) and the root's forward speed. Each climb is then resolved: passed
+foot is on the stone's side), the trailing ankle's forward offset from the low stone's top centre
+and the root's forward speed. Each climb is then resolved: passed
 (the next stone touched) or fallen. Printed per outcome and joint: mean action, the shares of
 steps at >= 0.95 and <= -0.95 (saturated), the mean over climbs of the window's largest action and
 the share of climbs where it reaches 0.8; and the lowest root height.
@@ -78,12 +79,16 @@ def climbs(policy: str, level: int, dz_min: float = 0.3, window: int = 45, envs:
                     foot = int(np.argmin(np.linalg.norm(feet[:, :2] - top[s, :2], axis=1)))
                     dx, dy = feet[foot, :2] - top[s, :2]
                     yaw = env.task.stone_yaw[i, s]
+                    tx, ty = feet[1 - foot, :2] - top[s - 1, :2]
+                    yaw0 = env.task.stone_yaw[i, s - 1]
                     open_climb[i] = {"dz": float(top[s, 2] - top[s - 1, 2]), "foot": foot, "top_z": float(top[s, 2]),
                                      # the leading foot's forward offset from the top centre, the stone's frame
                                      "landing_x": float(np.cos(yaw) * dx + np.sin(yaw) * dy),
                                      "vx": float(obs[i, 1]),  # root forward velocity (yaw frame) at arrival
                                      # the leading ankle's height above the top (flat on it: 0.12 m)
                                      "landing_z": float(feet[foot, 2] - top[s, 2]),
+                                     # the trailing ankle's forward offset from the low stone's top centre
+                                     "trail_x": float(np.cos(yaw0) * tx + np.sin(yaw0) * ty),
                                      "root_above": [], **{f"{r}_{j}": [] for r in ("lead", "trail") for j in JOINTS}}
     env.close()
     return done_climbs
@@ -108,7 +113,8 @@ def summary(done: list[dict], band: tuple[float, float] | None = None) -> dict:
                         "landing_x_std": float(np.std([c["landing_x"] for c in cs])),
                         "vx_mean": float(np.mean([c["vx"] for c in cs])),
                         "landing_z_mean": float(np.mean([c["landing_z"] for c in cs])),
-                        "landing_z_below_top": float(np.mean([c["landing_z"] < 0.0 for c in cs]))}
+                        "landing_z_below_top": float(np.mean([c["landing_z"] < 0.0 for c in cs])),
+                        "trail_x_mean": float(np.mean([c["trail_x"] for c in cs]))}
         for key in (f"{r}_{j}" for r in ("lead", "trail") for j in JOINTS):
             a = np.concatenate([c[key] for c in cs])
             peak = [max(c[key]) for c in cs if c[key]]
@@ -136,7 +142,8 @@ def pass_rate_by_landing(done: list[dict], edges=LANDING_EDGES) -> list[dict]:
 def _print_outcome(outcome: str, v: dict) -> None:
     print(f"  {outcome}: {v['climbs']} climbs (dz {v['dz_mean']:.2f} m), landed {v['landing_x_mean']:+.3f} m "
           f"(sd {v['landing_x_std']:.3f}) from the top centre, ankle {v['landing_z_mean']:+.3f} m above the top "
-          f"(below it in {v['landing_z_below_top']:.0%}), at {v['vx_mean']:.2f} m/s, lowest root "
+          f"(below it in {v['landing_z_below_top']:.0%}), the trailing ankle {v['trail_x_mean']:+.3f} m from the low "
+          f"stone's centre, at {v['vx_mean']:.2f} m/s, lowest root "
           f"{v['root_above_min_mean']:.2f} m above the stone; mean action (share >= 0.95, <= -0.95):")
     for key in (f"{r}_{j}" for r in ("lead", "trail") for j in JOINTS):
         print(f"    {key:12s} {v[key]['mean']:+.2f} ({v[key]['saturated']:.0%}, {v[key]['saturated_negative']:.0%}); "
@@ -169,7 +176,10 @@ def main() -> None:
     s["pass_rate_by_landing"] = by_landing
     x, v = np.array([c["landing_x"] for c in done]), np.array([c["vx"] for c in done])
     s["landing_x_vs_vx_correlation"] = float(np.corrcoef(x, v)[0, 1]) if len(done) > 2 else None
-    print(f"correlation of the landing with the forward speed at arrival: {s['landing_x_vs_vx_correlation']:+.2f}")
+    t = np.array([c["trail_x"] for c in done])
+    s["landing_x_vs_trail_x_correlation"] = float(np.corrcoef(x, t)[0, 1]) if len(done) > 2 else None
+    print(f"correlation of the landing with the forward speed at arrival: {s['landing_x_vs_vx_correlation']:+.2f}, "
+          f"with the trailing ankle's place on the low stone: {s['landing_x_vs_trail_x_correlation']:+.2f}")
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"args": vars(a), "summary": s}, f, indent=1)

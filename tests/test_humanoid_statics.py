@@ -104,7 +104,7 @@ def test_climb_torques_summary_counts_by_outcome_and_band():
 
     def climb(dz, outcome, knee, landing_x=-0.1):
         series = {f"{r}_{j}": list(knee) for r in ("lead", "trail") for j in ct.JOINTS}
-        return {"dz": dz, "outcome": outcome, "landing_x": landing_x, "vx": 1.0, "landing_z": 0.12,
+        return {"dz": dz, "outcome": outcome, "landing_x": landing_x, "vx": 1.0, "landing_z": 0.12, "trail_x": 0.1,
                 "root_above": [0.9, 0.8], **series}
 
     done = [climb(0.32, "passed", [0.5, 0.96]), climb(0.34, "fell", [0.2, 0.3], -0.3),
