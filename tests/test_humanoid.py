@@ -188,12 +188,21 @@ def test_stepping_onto_the_target_pays_the_bonus_once_and_advances():
         bonuses.append(info["reward_terms"]["step_bonus"])
         reached = info["stones_reached"]
         arrivals += [info["arrived_with"]] if "arrived_with" in info else []
+        if "landing_x" in info:
+            landing = info["landing_x"]
+            # the foot nearest the top centre, forward in the stone's frame, by hand
+            feet = env.physics.sensordata[0, 3:9].reshape(2, 3)[:, :2] - top[:2]
+            near = feet[np.argmin(np.linalg.norm(feet, axis=1))]
+            yaw = env.task.stone_yaw[0, 1]
+            by_hand = near[0] * np.cos(yaw) + near[1] * np.sin(yaw)
         if term:
             break
     paid = [b for b in bonuses if b > 0]
     assert len(paid) == 1 and 0 < paid[0] <= 50.0  # 50 exp(-d / 0.25), once
     assert reached == 1 and env.target == 2
     assert arrivals == ["both"]  # dropped level, both feet land on the stone at once
+    # dropped with the root above the top centre: the ankles land within a few cm of it
+    assert landing == pytest.approx(by_hand) and abs(landing) < 0.1
 
 
 def test_offscreen_render():
@@ -558,3 +567,18 @@ def test_layouts_with_fixed_dimensions_and_a_longer_flat_start():
         stones.make_layout(5, np.random.default_rng(4), fixed=("height",))
     with pytest.raises(ValueError, match="n_flat"):
         stones.make_layout(5, np.random.default_rng(4), n_flat=0)
+
+
+def test_big_up_landings_split_the_climbs_by_where_the_foot_landed():
+    from chunkrl.evaluation.evaluate import EpisodeLog, EvalResult, big_up_landings
+
+    dz = (0.0, 0.0, 0.4, 0.1, 0.35, 0.0)  # stones 1..6; 3 and 5 are big steps up
+    passed_on = EpisodeLog(1.0, 500, 500, 0, True, 5, dz, landing_x=(0.0, 0.0, -0.1, 0.0, -0.3))  # 3 passed, 5 failed
+    timed_out = EpisodeLog(1.0, 1000, 1000, 0, False, 3, dz[:4], landing_x=(0.0, 0.0, -0.3))  # cut on stone 3
+    b = big_up_landings([passed_on, timed_out])
+    assert b["on"] == {"climbs": 1, "passed": 1, "failed": 0, "pass_rate": 1.0}
+    assert b["edge"] == {"climbs": 2, "passed": 0, "failed": 1, "pass_rate": 0.0}
+    assert b["mean_landing_x"] == pytest.approx((-0.1 - 0.3 - 0.3) / 3)
+    summary = EvalResult([passed_on, timed_out], 60.0).summary()
+    assert summary["big_up_landings"] == b
+    assert "big_up_landings" not in EvalResult([EpisodeLog(1.0, 10, 10, 0, True, 3, dz[:4])], 60.0).summary()

@@ -99,6 +99,11 @@ def cmd_evaluate(args) -> int:
         if "failures_by_last_step" in summary:
             print(f"  ... by the step just taken, onto the stone stood on (big_up: > 0.3 m): "
                   f"{failed(summary['failures_by_last_step'])}")
+        if summary.get("big_up_landings", {}).get("mean_landing_x") is not None:
+            b = summary["big_up_landings"]
+            print(f"  climbs onto the big steps up passed / resolved: foot on the top {b['on']['passed']}/"
+                  f"{b['on']['passed'] + b['on']['failed']}, ankle behind the back edge {b['edge']['passed']}/"
+                  f"{b['edge']['passed'] + b['edge']['failed']}; landed {b['mean_landing_x']:+.3f} m from the top centre")
         if "failures_by_side" in summary:
             print(f"  failed / attempted stones by the side of the zig-zag: {failed(summary['failures_by_side'])}")
         if "falls_by_cause" in summary:

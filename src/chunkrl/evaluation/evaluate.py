@@ -38,6 +38,9 @@ class EpisodeLog:
     """Humanoid, an episode that fell: the rule that ended it (task.py FALL_CAUSES, or "nonfinite")."""
     touched_target: bool | None = None
     """Humanoid, an episode that fell: a foot had touched the stone it was going for."""
+    landing_x: tuple[float, ...] | None = None
+    """Humanoid: on each stone arrived at (stones 1, 2, ...), the forward offset (m) of the foot
+    nearest its top centre, in the stone's frame (env.landing_x)."""
 
 FEET = ("right", "left", "both")  # EpisodeLog.arrivals order; the humanoid env's info["arrived_with"]
 STEP_CLASS_DZ = 0.05  # m: a step up / down is a height change of more than this
@@ -103,6 +106,37 @@ def failures_by_last_step(episodes: list[EpisodeLog]) -> dict:
         return kind
 
     return _failures_by(episodes, lambda e: e.stone_dz, classify, ("big_up", "up", "down", "flat", "start"))
+
+
+def big_up_landings(episodes: list[EpisodeLog], behind: float = -0.25) -> dict:
+    """The climbs onto stones more than BIG_STEP_DZ above the one before, by where the foot landed:
+    "on" the top or "edge" (the ankle ``behind`` the top's centre or further: at -0.25 m the back
+    edge, the heel in the air). Each: climbs arrived at, passed (the next stone reached), failed
+    (the episode fell going for it); a climb the time-out cut is in neither. Plus the mean landing.
+
+    Why: session 19's ``scripts/climb_torques.py`` (the walk at 151.2M, level 5, 547 climbs):
+    behind -0.25 m 8 of 310 passed, ahead of -0.15 m 74 of 105; the walk falls on the big steps up
+    because it plants the foot on the back edge."""
+    out = {k: {"climbs": 0, "passed": 0, "failed": 0} for k in ("on", "edge")}
+    xs = []
+    for e in episodes:
+        if e.stone_dz is None or e.landing_x is None:
+            continue
+        for j, x in enumerate(e.landing_x):  # arrival j is on stone j + 1, stone_dz[j] the step onto it
+            if e.stone_dz[j] <= BIG_STEP_DZ:
+                continue
+            xs.append(x)
+            v = out["edge" if x <= behind else "on"]
+            v["climbs"] += 1
+            if j + 1 < len(e.landing_x):
+                v["passed"] += 1
+            elif e.terminated:
+                v["failed"] += 1
+    for v in out.values():
+        resolved = v["passed"] + v["failed"]
+        v["pass_rate"] = v["passed"] / resolved if resolved else None
+    out["mean_landing_x"] = float(np.mean(xs)) if xs else None
+    return out
 
 
 DRAWN_BEHIND_KINDS = ("start", "0", "1", "2", "3", "4", "5+")
@@ -181,6 +215,8 @@ class EvalResult:
             out["failures_by_step"] = failures_by_step(self.episodes)
             out["failures_by_last_step"] = failures_by_last_step(self.episodes)
             out["failures_by_drawn_behind"] = failures_by_drawn_behind(self.episodes)
+        if any(e.landing_x is not None for e in self.episodes):
+            out["big_up_landings"] = big_up_landings(self.episodes)
         if any(e.stone_dy is not None for e in self.episodes):
             out["failures_by_side"] = failures_by_side(self.episodes)
         if any(e.fall_cause is not None for e in self.episodes):
@@ -215,6 +251,7 @@ def run_episodes(env: gym.Env, executor: Executor, episodes: int, seed: int,
         q0, c0 = executor.stats.queries, executor.stats.chunk_actions
         ret, n = 0.0, 0
         landed = []  # the foot (or "both") on each stone arrived at, in order
+        landing = []  # where that foot landed (env.landing_x)
         while True:
             a = executor.act(obs)
             obs, r, term, trunc, info = env.step(a)
@@ -224,6 +261,8 @@ def run_episodes(env: gym.Env, executor: Executor, episodes: int, seed: int,
             n += 1
             if info.get("arrived_with") in FEET:
                 landed.append(info["arrived_with"])
+            if "landing_x" in info:
+                landing.append(info["landing_x"])
             if term or trunc:
                 break
         logs.append(EpisodeLog(ret, n, executor.stats.queries - q0, executor.stats.chunk_actions - c0, bool(term),
@@ -232,7 +271,8 @@ def run_episodes(env: gym.Env, executor: Executor, episodes: int, seed: int,
                                tuple(landed.count(f) for f in FEET) if "stones_reached" in info else None,
                                _alternation(landed) if "stones_reached" in info else None,
                                tuple(info["stone_dy"]) if "stone_dy" in info else None,
-                               info.get("fall_cause"), info.get("touched_target")))
+                               info.get("fall_cause"), info.get("touched_target"),
+                               tuple(landing) if "stones_reached" in info else None))
     return EvalResult(logs, env_control_hz(env))
 
 

@@ -30,12 +30,25 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from chunkrl.envs.humanoid_stones.physics import SUBSTEPS, BatchPhysics, load_model
+from chunkrl.envs.humanoid_stones.physics import SENSOR_FEET_POS, SUBSTEPS, BatchPhysics, load_model
 from chunkrl.envs.humanoid_stones.stones import MAX_LEVEL
 from chunkrl.envs.humanoid_stones.task import CONTROL_HZ, DT, FALL_CAUSES, FALL_PENALTY, OBS_ROBOT, TERMS, StonesTask
 
 XML = Path(__file__).with_name("humanoid.xml")
 __all__ = ["XML", "SUBSTEPS", "HumanoidStonesEnv", "load_model", "step_outputs"]
+
+
+def landing_x(task: StonesTask, physics: BatchPhysics, i: int, stone: int) -> float:
+    """Row i has just arrived on ``stone``: the forward offset (m, the stone's frame) of the foot
+    (ankle) nearest its top centre; the top's back edge is at -STONE_HALF[0] = -0.25 m.
+
+    Why (session 19, ``scripts/climb_torques.py``): on the steps up of more than 0.3 m the walk
+    passes ~70 % of the climbs it lands ahead of -0.15 m and ~3 % of those it lands behind -0.25 m
+    (the heel in the air); evaluate's ``big_up_landings`` counts them."""
+    feet = physics.sensordata[i, SENSOR_FEET_POS].reshape(2, 3)[:, :2] - task.top[i, stone, :2]
+    dx, dy = feet[np.argmin(np.hypot(feet[:, 0], feet[:, 1]))]
+    yaw = task.stone_yaw[i, stone]
+    return float(np.cos(yaw) * dx + np.sin(yaw) * dy)
 
 
 def step_outputs(task: StonesTask, physics: BatchPhysics, actions: np.ndarray, data: mujoco.MjData | None = None):
@@ -141,6 +154,7 @@ class HumanoidStonesEnv(gym.Env):
         if self.target != target:  # arrived: which foot is on the stone (gait symmetry, evaluate's arrivals_by_foot)
             on = self.physics.sensordata[0, self.task.contacts].reshape(2, self.task.n_slots)[:, target % self.task.n_slots]
             info["arrived_with"] = ("none", "left", "right", "both")[2 * int(on[0] > 0) + int(on[1] > 0)]
+            info["landing_x"] = landing_x(self.task, self.physics, 0, target)
         if fell[0]:
             # the rule that ended it (task.py FALL_CAUSES), and whether a foot had touched its target
             info["fall_cause"] = FALL_CAUSES[self.task.fall_cause[0]] if finite[0] else "nonfinite"
