@@ -125,15 +125,17 @@ def summary(done: list[dict], band: tuple[float, float] | None = None) -> dict:
 
 
 LANDING_EDGES = (-0.6, -0.3, -0.25, -0.2, -0.15, -0.1, 0.3)  # m, the leading ankle from the top centre
+TRAIL_EDGES = (-0.4, -0.1, -0.05, 0.0, 0.05, 0.1, 0.4)  # m, the trailing ankle from the low stone's top centre
 
 
-def pass_rate_by_landing(done: list[dict], edges=LANDING_EDGES) -> list[dict]:
-    """The climbs' pass rate by where the leading ankle landed (forward of the top centre; the top's back edge is at -0.25 m)."""
+def pass_rate_by_landing(done: list[dict], edges=LANDING_EDGES, key: str = "landing_x") -> list[dict]:
+    """The climbs' pass rate by where the leading ankle landed (forward of the top centre; the top's
+    back edge is at -0.25 m), or by another per-climb number ``key`` (``trail_x``)."""
     out = []
     for lo, hi in zip(edges[:-1], edges[1:]):
-        cs = [c for c in done if lo <= c["landing_x"] < hi]
+        cs = [c for c in done if lo <= c[key] < hi]
         if cs:
-            out.append({"landing_x": [lo, hi], "climbs": len(cs),
+            out.append({key: [lo, hi], "climbs": len(cs),
                         "passed": sum(c["outcome"] == "passed" for c in cs),
                         "rate": sum(c["outcome"] == "passed" for c in cs) / len(cs)})
     return out
@@ -174,6 +176,12 @@ def main() -> None:
         print(f"  [{row['landing_x'][0]:+.2f}, {row['landing_x'][1]:+.2f}): {row['passed']:4d} / {row['climbs']:4d} = "
               f"{row['rate']:.2f}")
     s["pass_rate_by_landing"] = by_landing
+    by_trail = pass_rate_by_landing(done, TRAIL_EDGES, "trail_x")
+    print("pass rate by the trailing ankle's place (m forward of the low stone's top centre; its front edge is at +0.25):")
+    for row in by_trail:
+        print(f"  [{row['trail_x'][0]:+.2f}, {row['trail_x'][1]:+.2f}): {row['passed']:4d} / {row['climbs']:4d} = "
+              f"{row['rate']:.2f}")
+    s["pass_rate_by_trail"] = by_trail
     x, v = np.array([c["landing_x"] for c in done]), np.array([c["vx"] for c in done])
     s["landing_x_vs_vx_correlation"] = float(np.corrcoef(x, v)[0, 1]) if len(done) > 2 else None
     t = np.array([c["trail_x"] for c in done])
