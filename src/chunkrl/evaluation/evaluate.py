@@ -108,15 +108,19 @@ def failures_by_last_step(episodes: list[EpisodeLog]) -> dict:
     return _failures_by(episodes, lambda e: e.stone_dz, classify, ("big_up", "up", "down", "flat", "start"))
 
 
-def big_up_landings(episodes: list[EpisodeLog], behind: float = -0.25) -> dict:
+def big_up_landings(episodes: list[EpisodeLog], behind: float | None = None) -> dict:
     """The climbs onto stones more than BIG_STEP_DZ above the one before, by where the foot landed:
-    "on" the top or "edge" (the ankle ``behind`` the top's centre or further: at -0.25 m the back
-    edge, the heel in the air). Each: climbs arrived at, passed (the next stone reached), failed
-    (the episode fell going for it); a climb the time-out cut is in neither. Plus the mean landing.
+    "on" the top or "edge" (the ankle ``behind`` the top's centre or further; default the back
+    edge, -0.25 m, where the heel is in the air). Each: climbs arrived at, passed (the next stone
+    reached), failed (the episode fell going for it); a climb the time-out cut is in neither. Plus
+    the mean landing.
 
-    Why: session 19's ``scripts/climb_torques.py`` (the walk at 151.2M, level 5, 547 climbs):
-    behind -0.25 m 8 of 310 passed, ahead of -0.15 m 74 of 105; the walk falls on the big steps up
+    Why: session 19's ``scripts/climb_torques.py`` (the walk at 161.8M, level 5, 566 climbs):
+    behind -0.25 m 4 of 324 passed, ahead of -0.15 m 88 of 111; the walk falls on the big steps up
     because it plants the foot on the back edge."""
+    from chunkrl.envs.humanoid_stones.stones import STONE_HALF
+
+    behind = -float(STONE_HALF[0]) if behind is None else behind
     out = {k: {"climbs": 0, "passed": 0, "failed": 0} for k in ("on", "edge")}
     xs = []
     for e in episodes:

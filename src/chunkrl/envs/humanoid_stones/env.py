@@ -43,8 +43,8 @@ def landing_x(task: StonesTask, physics: BatchPhysics, i: int, stone: int) -> fl
     (ankle) nearest its top centre; the top's back edge is at -STONE_HALF[0] = -0.25 m.
 
     Why (session 19, ``scripts/climb_torques.py``): on the steps up of more than 0.3 m the walk
-    passes ~70 % of the climbs it lands ahead of -0.15 m and ~3 % of those it lands behind -0.25 m
-    (the heel in the air); evaluate's ``big_up_landings`` counts them."""
+    (161.8M, level 5) passed 88 of the 111 climbs it landed ahead of -0.15 m and 4 of the 324 it
+    landed behind -0.25 m (the heel in the air); evaluate's ``big_up_landings`` counts them."""
     feet = physics.sensordata[i, SENSOR_FEET_POS].reshape(2, 3)[:, :2] - task.top[i, stone, :2]
     dx, dy = feet[np.argmin(np.hypot(feet[:, 0], feet[:, 1]))]
     yaw = task.stone_yaw[i, stone]
