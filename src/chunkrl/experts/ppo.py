@@ -375,7 +375,8 @@ def progress_eval(model, cfg: PPOExpertConfig, level: int | None) -> dict:
             ext.bf16 = True
         env.close()
     keep = ("mean", "stderr", "std", "episodes", "mean_length", "terminations", "fall_rate", "mean_stones_reached",
-            "failures_by_step", "failures_by_side", "falls_by_cause", "arrivals_by_foot", "foot_alternation")
+            "failures_by_step", "failures_by_last_step", "big_up_landings", "failures_by_side", "falls_by_cause",
+            "arrivals_by_foot", "foot_alternation")
     return {"level": level, **{k: s[k] for k in keep if k in s}, "seconds": time.perf_counter() - t0}
 
 
