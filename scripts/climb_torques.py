@@ -25,12 +25,10 @@ import json
 
 import numpy as np
 import torch
-from stable_baselines3 import PPO
 
 from chunkrl.envs.humanoid_stones.env import landing_x
 from chunkrl.envs.humanoid_stones.physics import SENSOR_FEET_POS, SENSOR_ROOT_POS
-from chunkrl.envs.humanoid_stones.task import OBS_DIM_BEHIND
-from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
+from chunkrl.envs.humanoid_stones.probe import add_rollout_args, expert_batch
 
 JOINTS = ("hip_y", "knee", "ankle")
 SIDES = ("right", "left")  # the sensors' foot order
@@ -38,9 +36,7 @@ SIDES = ("right", "left")  # the sensors' foot order
 
 def climbs(policy: str, level: int, dz_min: float = 0.3, window: int = 45, envs: int = 50, steps: int = 4000,
            seed: int = 999) -> list[dict]:
-    model = PPO.load(policy, device="cpu")
-    env = HumanoidStonesVecEnv(envs, seed=seed, curriculum_level=level,
-                               observe_behind=model.observation_space.shape[0] == OBS_DIM_BEHIND)
+    model, env = expert_batch(policy, level, envs, seed)
     names = [env.physics.model.actuator(a).name for a in range(env.physics.model.nu)]
     cols = {foot: [names.index(f"{side}_{j}") for j in JOINTS] for foot, side in enumerate(SIDES)}
     open_climb: list[dict | None] = [None] * envs
@@ -153,14 +149,9 @@ def _print_outcome(outcome: str, v: dict) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--policy", required=True, help="SB3 .zip of a humanoid expert")
-    p.add_argument("--level", type=int, default=5)
+    add_rollout_args(p, "also write the summary here")
     p.add_argument("--dz", type=float, default=0.3, help="a climb: a stone this much (m) above the one before")
     p.add_argument("--window", type=int, default=45, help="control steps recorded after arrival")
-    p.add_argument("--envs", type=int, default=50)
-    p.add_argument("--steps", type=int, default=4000, help="control steps of the whole batch")
-    p.add_argument("--seed", type=int, default=999)
-    p.add_argument("--json", help="also write the summary here")
     a = p.parse_args()
     torch.set_num_threads(1)
     done = climbs(a.policy, a.level, a.dz, a.window, a.envs, a.steps, a.seed)

@@ -20,27 +20,15 @@ import json
 
 import numpy as np
 import torch
-from stable_baselines3 import PPO
 
-from chunkrl.envs.humanoid_stones.physics import SENSOR_FEET_POS
+from chunkrl.envs.humanoid_stones.env import landing_offset
+from chunkrl.envs.humanoid_stones.probe import add_rollout_args, expert_batch
 from chunkrl.envs.humanoid_stones.stones import DIMENSIONS, N_FLAT, N_STONES
-from chunkrl.envs.humanoid_stones.task import OBS_DIM_BEHIND
-from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
-
-
-def _landing(env, i: int, stone: int) -> tuple[float, float]:
-    """Row i has just arrived on ``stone``: (forward, left) offset of the foot nearest its top centre."""
-    feet = env.physics.sensordata[i, SENSOR_FEET_POS].reshape(2, 3)[:, :2] - env.task.top[i, stone, :2]
-    dx, dy = feet[np.argmin(np.hypot(feet[:, 0], feet[:, 1]))]
-    c, s = np.cos(env.task.stone_yaw[i, stone]), np.sin(env.task.stone_yaw[i, stone])
-    return float(c * dx + s * dy), float(-s * dx + c * dy)
 
 
 def hazard(policy: str, level: int, fixed=(), n_flat: int = N_FLAT, envs: int = 50, steps: int = 4000,
            seed: int = 999) -> dict:
-    model = PPO.load(policy, device="cpu")
-    env = HumanoidStonesVecEnv(envs, seed=seed, curriculum_level=level,
-                               observe_behind=model.observation_space.shape[0] == OBS_DIM_BEHIND)
+    model, env = expert_batch(policy, level, envs, seed)
     env.task.layout_options = {"fixed": tuple(fixed), "n_flat": n_flat}
     passed, failed = np.zeros(N_STONES, np.int64), np.zeros(N_STONES, np.int64)
     landed = [[] for _ in range(N_STONES)]  # per stone index, (x, y) of the landing foot in the stone frame
@@ -56,7 +44,7 @@ def hazard(policy: str, level: int, fixed=(), n_flat: int = N_FLAT, envs: int = 
                     failed[k[i]] += 1
             elif env.task.target[i] != k[i]:
                 passed[k[i]] += 1
-                landed[k[i]].append(_landing(env, i, k[i]))
+                landed[k[i]].append(landing_offset(env.task, env.physics, i, k[i]))
     env.close()
     out = {}
     for behind in range(N_STONES - n_flat):
@@ -75,14 +63,9 @@ def hazard(policy: str, level: int, fixed=(), n_flat: int = N_FLAT, envs: int = 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--policy", required=True, help="SB3 .zip of a humanoid expert")
-    p.add_argument("--level", type=int, default=5)
+    add_rollout_args(p, "also write the table here")
     p.add_argument("--fixed", nargs="*", default=(), choices=DIMENSIONS, help="dimensions held at the central bin")
     p.add_argument("--n-flat", type=int, default=N_FLAT, help="stones 0 .. n-1 flat (default: the task's)")
-    p.add_argument("--envs", type=int, default=50)
-    p.add_argument("--steps", type=int, default=4000, help="control steps of the whole batch")
-    p.add_argument("--seed", type=int, default=999)
-    p.add_argument("--json", help="also write the table here")
     a = p.parse_args()
     torch.set_num_threads(1)
     h = hazard(a.policy, a.level, a.fixed, a.n_flat, a.envs, a.steps, a.seed)

@@ -11,7 +11,7 @@ from gymnasium.utils.env_checker import check_env
 
 import chunkrl  # noqa: F401
 from chunkrl.envs.humanoid_stones import stones
-from chunkrl.envs.humanoid_stones.env import HumanoidStonesEnv
+from chunkrl.envs.humanoid_stones.env import HumanoidStonesEnv, landing_offset
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
 from chunkrl.envs.state import get_state, set_state
 
@@ -195,6 +195,8 @@ def test_stepping_onto_the_target_pays_the_bonus_once_and_advances():
             near = feet[np.argmin(np.linalg.norm(feet, axis=1))]
             yaw = env.task.stone_yaw[0, 1]
             by_hand = near[0] * np.cos(yaw) + near[1] * np.sin(yaw)
+            left_by_hand = -near[0] * np.sin(yaw) + near[1] * np.cos(yaw)
+            offset = landing_offset(env.task, env.physics, 0, 1)
         if term:
             break
     paid = [b for b in bonuses if b > 0]
@@ -203,6 +205,7 @@ def test_stepping_onto_the_target_pays_the_bonus_once_and_advances():
     assert arrivals == ["both"]  # dropped level, both feet land on the stone at once
     # dropped with the root above the top centre: the ankles land within a few cm of it
     assert landing == pytest.approx(by_hand) and abs(landing) < 0.1
+    assert offset == pytest.approx((by_hand, left_by_hand)) and abs(offset[1]) < 0.15
 
 
 def test_offscreen_render():

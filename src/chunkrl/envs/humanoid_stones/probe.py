@@ -1,0 +1,33 @@
+"""What the humanoid diagnostic scripts share (``scripts/stone_hazard.py``, ``scripts/climb_torques.py``):
+an expert with the batched env that gives it the observation it was trained on, and their options.
+
+Both scripts roll many deterministic episodes in one ``HumanoidStonesVecEnv`` and count events per
+stone; the rollout itself is theirs (each records something different)."""
+
+from __future__ import annotations
+
+import argparse
+
+from stable_baselines3 import PPO
+
+from chunkrl.envs.humanoid_stones.task import OBS_DIM_BEHIND
+from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
+
+
+def add_rollout_args(p: argparse.ArgumentParser, json_help: str) -> None:
+    """The options every diagnostic takes: the policy, the level and the batch to roll."""
+    p.add_argument("--policy", required=True, help="SB3 .zip of a humanoid expert")
+    p.add_argument("--level", type=int, default=5, help="curriculum level 0..5 (default: the hardest)")
+    p.add_argument("--envs", type=int, default=50, help="episodes run side by side")
+    p.add_argument("--steps", type=int, default=4000, help="control steps of the whole batch")
+    p.add_argument("--seed", type=int, default=999)
+    p.add_argument("--json", help=json_help)
+
+
+def expert_batch(policy: str, level: int, envs: int, seed: int) -> tuple[PPO, HumanoidStonesVecEnv]:
+    """The PPO expert at ``policy`` and ``envs`` batched humanoids at ``level`` observing what it
+    observes (65 values: the stone behind the target too)."""
+    model = PPO.load(policy, device="cpu")
+    env = HumanoidStonesVecEnv(envs, seed=seed, curriculum_level=level,
+                               observe_behind=model.observation_space.shape[0] == OBS_DIM_BEHIND)
+    return model, env
