@@ -828,3 +828,53 @@ def test_a_resume_may_reset_the_action_std_once(tmp_path):
     assert torch.allclose(stds(run), torch.tensor(0.5), atol=1e-5)
     train_expert(cfg, run, resume=True, progress=False, total_timesteps=3072)
     assert "action_std_reset" not in json.loads((run / "config.json").read_text())["changed"][-1]
+
+
+def test_climb_mix_draws_a_share_of_steeper_steps_up_at_the_training_level(tmp_path):
+    """climb_mix 0.2 at level 3: the curriculum callback sets the (yaw, pitch) cells so that ~20 %
+    of the drawn stones are the steps up of pitch bins 9-10 (+32, +40 deg; beyond level 3's
+    +24), the rest level 3's own (no steeper downs, yaw within the level); the climbs are higher
+    than any level-3 step; a step up to level 4 keeps only bin 10; level 5 is its own mix."""
+    from collections import deque
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    import numpy as np
+    import pytest
+
+    from chunkrl.envs.humanoid_stones.curriculum import climb_mix_probs
+    from chunkrl.envs.humanoid_stones.stones import GRID, N_FLAT, make_layout
+    from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
+    from chunkrl.experts.ppo import _curriculum_callback, preset
+
+    for bad in (dict(climb_mix=1.0), dict(climb_mix=-0.1), dict(climb_mix=0.1, adaptive_sampling=True)):
+        with pytest.raises(ValueError, match="climb_mix"):
+            replace(preset("humanoid"), **bad)
+    with pytest.raises(ValueError, match="climb_mix"):
+        replace(preset("pendulum"), climb_mix=0.1)
+    uniform = np.full((GRID, GRID), 1 / GRID ** 2)
+    assert np.allclose(climb_mix_probs(5, 0.3), uniform)  # nothing steeper than level 5
+    assert np.isclose(climb_mix_probs(2, 0.3).sum(), 1.0)
+
+    cfg = replace(preset("humanoid"), climb_mix=0.2, curriculum_threshold=1000.0)
+    venv = HumanoidStonesVecEnv(40, threads=1, curriculum_level=3)
+    model = SimpleNamespace(ep_info_buffer=deque(maxlen=100), num_timesteps=0, get_env=lambda: venv, logger=None)
+    cb = _curriculum_callback(tmp_path, cfg)
+    cb.init_callback(model)
+    cb.on_training_start(locals(), globals())
+    venv.reset()
+    cells = venv.task.cell[:, N_FLAT:].ravel()
+    yaw, pitch = cells // GRID, cells % GRID
+    assert yaw.min() >= 2 and yaw.max() <= 8 and pitch.min() >= 2  # level 3's yaw, no steeper downs
+    steep = pitch >= 9
+    assert 0.15 < steep.mean() < 0.25 and (pitch == 9).any() and (pitch == 10).any()
+    rng = np.random.default_rng(0)
+    plain = max(np.diff(make_layout(3, rng).top[:, 2]).max() for _ in range(20))  # level 3's highest step up
+    rise = np.diff(venv.task.top[:, N_FLAT - 1:, 2], axis=1).ravel()  # stone k's height over k - 1
+    assert rise[steep].min() > plain + 0.02  # > 0.665 sin 32 deg against <= 0.785 sin 24 deg
+
+    model.ep_info_buffer.extend([{"r": 1500.0, "l": 10, "stones_reached": 6}] * 30)
+    cb.on_rollout_end()  # the curriculum steps up: the mix follows the level
+    assert venv.get_attr("curriculum_level")[0] == 4
+    assert np.allclose(venv.task.cell_probs, climb_mix_probs(4, 0.2))
+    assert venv.task.cell_probs[:, 10].sum() == pytest.approx(0.2) and venv.task.cell_probs[:, 9].sum() > 0.07

@@ -162,6 +162,10 @@ class PPOExpertConfig:
     ``visited_min_target`` stones or more behind it (envs/humanoid_stones/visited.py, why: the walk's
     hazard per stone grows with the drawn stones behind it, the states training sees least)."""
     visited_min_target: int = 5
+    climb_mix: float = 0.0
+    """Humanoid: the share of stones (after the flat start) whose pitch comes from the bins steeper
+    up than the curriculum level reaches (envs/humanoid_stones/curriculum.py ``climb_mix_probs``,
+    why); the rest are drawn as the level draws them. 0: the level's own stones."""
 
     def __post_init__(self):
         if self.actor not in ("mlp", "allsteps"):
@@ -208,6 +212,12 @@ class PPOExpertConfig:
         if self.visited_starts and self.task != "humanoid":
             raise ValueError(f"visited_starts is a humanoid setting, not {self.task!r}'s")
         self.visited_config()  # validates the visited-start settings
+        if not 0.0 <= self.climb_mix < 1.0:
+            raise ValueError(f"climb_mix must be in [0, 1), got {self.climb_mix}")
+        if self.climb_mix and not self.curriculum:
+            raise ValueError("climb_mix needs the humanoid's curriculum (curriculum=True)")
+        if self.climb_mix and self.adaptive_sampling:
+            raise ValueError("climb_mix and adaptive_sampling both set the stones' (yaw, pitch) cells; choose one")
 
     def env_kwargs(self) -> dict:
         """The task env's settings this run trains and evaluates with (make_env's kwargs)."""
@@ -461,7 +471,7 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
 def _curriculum_callback(out: Path, cfg: PPOExpertConfig):
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from chunkrl.envs.humanoid_stones.curriculum import AdaptiveSampler
+    from chunkrl.envs.humanoid_stones.curriculum import AdaptiveSampler, climb_mix_probs
     from chunkrl.nets import atomic_write_json
 
     saved = json.loads((out / "curriculum.json").read_text()) if (out / "curriculum.json").is_file() else {}
@@ -478,6 +488,12 @@ def _curriculum_callback(out: Path, cfg: PPOExpertConfig):
         def _on_training_start(self) -> None:
             if self.sampler is not None:
                 self.training_env.set_attr("cell_probs", self.sampler.probs())
+            elif cfg.climb_mix:
+                self._mix_climbs(int(self.training_env.get_attr("curriculum_level")[0]))
+
+        def _mix_climbs(self, level: int) -> None:
+            """The level's stones with a share ``climb_mix`` of steeper climbs (for the next layouts)."""
+            self.training_env.set_attr("cell_probs", climb_mix_probs(level, cfg.climb_mix))
 
         def _on_step(self) -> bool:
             return True
@@ -490,6 +506,8 @@ def _curriculum_callback(out: Path, cfg: PPOExpertConfig):
                     and stones >= cfg.curriculum_min_stones and level < cfg.curriculum_ceiling):
                 level += 1
                 self.training_env.set_attr("curriculum_level", level)
+                if cfg.climb_mix:
+                    self._mix_climbs(level)
                 self.model.ep_info_buffer.clear()  # judge the new level on its own episodes
             state = {"level": level, "timesteps": int(self.num_timesteps), "mean_stones_reached": float(stones)}
             if self.sampler is not None:
@@ -670,7 +688,7 @@ RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_lev
                     "adaptive_normalise", "adaptive_target", "adaptive_sharpness", "ent_coef", "mirror_coef",
                     "mirror_fraction", "n_epochs", "curriculum_floor", "gamma", "observe_behind", "learning_rate",
                     "lr_min", "action_std_reset", "visited_starts", "visited_min_target",
-                    "curriculum_ceiling", "curriculum_threshold")
+                    "curriculum_ceiling", "curriculum_threshold", "climb_mix")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 

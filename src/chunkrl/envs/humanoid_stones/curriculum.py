@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from chunkrl.envs.humanoid_stones.stones import GRID
+from chunkrl.envs.humanoid_stones.stones import GRID, MAX_LEVEL
 
 
 @dataclass(frozen=True)
@@ -111,3 +111,29 @@ class AdaptiveSampler:
             if s.reached.shape != (GRID * GRID,) or s.failed.shape != (GRID * GRID,):
                 raise ValueError("adaptive sampler state does not match the grid")
         return s
+
+
+def climb_mix_probs(level: int, mix: float) -> np.ndarray:
+    """(GRID, GRID) (yaw bin, pitch bin) distribution: the level's own, except that a share
+    ``mix`` of the stones take their pitch from the bins *steeper up* than the level reaches
+    (up to the full +40 deg), uniformly; yaw stays uniform over the level's bins.
+
+    Why (session 21): at level 5, 60 of 100 falls of the 178.2M walk came after a step up of
+    more than 0.3 m (climbs of 0.38-0.52 m passed 20 of 340 times), and at level 3 (pitch up
+    to +24 deg, steps up to ~0.33 m) training never drew one. Level 4 would bring the
+    steeper ups, but with them the wider yaw, r, tilts and steep downs at once; the walk
+    mastered level 2 and improved level 3 (hazard per stone 0.085 -> 0.055) while level 5
+    stood still, so the climbs are mixed into the level it trains at instead.
+    """
+    if not 0 <= level <= MAX_LEVEL or not 0.0 <= mix < 1.0:
+        raise ValueError(f"climb_mix_probs needs level in 0..{MAX_LEVEL} and 0 <= mix < 1, got {level}, {mix}")
+    c = GRID // 2
+    steep = np.arange(c + level + 1, GRID)  # pitch bins up beyond the level's
+    yaw = np.zeros(GRID)
+    yaw[c - level:c + level + 1] = 1.0 / (2 * level + 1)
+    pitch = np.zeros(GRID)
+    share = mix if len(steep) else 0.0  # level 5 already draws every pitch bin
+    pitch[c - level:c + level + 1] = (1.0 - share) / (2 * level + 1)
+    if len(steep):
+        pitch[steep] = share / len(steep)
+    return np.outer(yaw, pitch)
