@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from chunkrl.envs import make_env
-from chunkrl.envs.humanoid_stones.stones import MAX_LEVEL
+from chunkrl.envs.humanoid_stones.stones import GRID, MAX_LEVEL
 from chunkrl.errors import ChunkRLError
 from chunkrl.rundir import prepare_out, record_change, write_config
 
@@ -441,6 +441,10 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
                 rec["curriculum_level"] = int(self.training_env.get_attr("curriculum_level")[0])
             if cfg.visited_starts:  # cumulative since the env was made: snapshots taken, resets restored
                 rec["visited_offered"], rec["visited_restored"] = self.training_env.get_attr("visited_counts")[0]
+            if cfg.climb_mix:  # cumulative since the env was made, per pitch bin (-40 .. +40 deg): the climbs' progress
+                passed, failed = (np.asarray(c).reshape(GRID, GRID).sum(0)
+                                  for c in self.training_env.get_attr("cell_outcomes")[0])
+                rec["pitch_passed"], rec["pitch_failed"] = passed.tolist(), failed.tolist()
             if buf and "stones_reached" in buf[0]:
                 rec["stones_mean"] = float(np.mean([e["stones_reached"] for e in buf]))
             rec["update_threads"] = self._threads.choose()
