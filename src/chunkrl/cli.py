@@ -47,7 +47,8 @@ def cmd_train_expert(args) -> int:
                        action_std_reset=args.reset_action_std, visited_starts=args.visited_starts,
                        visited_min_target=args.visited_min_target,
                        curriculum_ceiling=args.curriculum_ceiling,
-                       curriculum_threshold=args.curriculum_threshold, climb_mix=args.climb_mix)
+                       curriculum_threshold=args.curriculum_threshold, climb_mix=args.climb_mix,
+                       climb_reach=args.climb_reach)
     e = ref["expert"]
     print(f"expert {args.task}: mean {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "
           f"{e['episodes']} episodes; reference ({ref['reference_policy']}) {ref['reference']['mean']:.1f}; "
@@ -433,6 +434,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--climb-mix", type=float, metavar="F",
                    help="humanoid: share of stones whose pitch is drawn from the steps up steeper than the "
                         "curriculum level reaches (default 0); on --resume, recorded as a change")
+    t.add_argument("--climb-reach", type=int, metavar="K",
+                   help="humanoid, --climb-mix: draw the climbs from the next K pitch bins beyond the level "
+                        "(default 0: all, up to +40 deg); on --resume, recorded as a change")
     t.add_argument("--n-epochs", type=_positive_int, metavar="K",
                    help="PPO epochs per update (default: the task preset, 10); on --resume, recorded as a change")
     t.add_argument("--gamma", type=float, metavar="G",

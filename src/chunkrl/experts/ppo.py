@@ -166,6 +166,8 @@ class PPOExpertConfig:
     """Humanoid: the share of stones (after the flat start) whose pitch comes from the bins steeper
     up than the curriculum level reaches (envs/humanoid_stones/curriculum.py ``climb_mix_probs``,
     why); the rest are drawn as the level draws them. 0: the level's own stones."""
+    climb_reach: int = 0
+    """How many pitch bins beyond the level the climbs come from (0: all, up to +40 deg)."""
 
     def __post_init__(self):
         if self.actor not in ("mlp", "allsteps"):
@@ -216,6 +218,8 @@ class PPOExpertConfig:
             raise ValueError(f"climb_mix must be in [0, 1), got {self.climb_mix}")
         if self.climb_mix and not self.curriculum:
             raise ValueError("climb_mix needs the humanoid's curriculum (curriculum=True)")
+        if self.climb_reach < 0:
+            raise ValueError(f"climb_reach must be >= 0, got {self.climb_reach}")
         if self.climb_mix and self.adaptive_sampling:
             raise ValueError("climb_mix and adaptive_sampling both set the stones' (yaw, pitch) cells; choose one")
 
@@ -497,7 +501,7 @@ def _curriculum_callback(out: Path, cfg: PPOExpertConfig):
 
         def _mix_climbs(self, level: int) -> None:
             """The level's stones with a share ``climb_mix`` of steeper climbs (for the next layouts)."""
-            self.training_env.set_attr("cell_probs", climb_mix_probs(level, cfg.climb_mix))
+            self.training_env.set_attr("cell_probs", climb_mix_probs(level, cfg.climb_mix, cfg.climb_reach))
 
         def _on_step(self) -> bool:
             return True
@@ -692,7 +696,7 @@ RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_lev
                     "adaptive_normalise", "adaptive_target", "adaptive_sharpness", "ent_coef", "mirror_coef",
                     "mirror_fraction", "n_epochs", "curriculum_floor", "gamma", "observe_behind", "learning_rate",
                     "lr_min", "action_std_reset", "visited_starts", "visited_min_target",
-                    "curriculum_ceiling", "curriculum_threshold", "climb_mix")
+                    "curriculum_ceiling", "curriculum_threshold", "climb_mix", "climb_reach")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 

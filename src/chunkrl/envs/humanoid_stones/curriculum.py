@@ -113,10 +113,11 @@ class AdaptiveSampler:
         return s
 
 
-def climb_mix_probs(level: int, mix: float) -> np.ndarray:
+def climb_mix_probs(level: int, mix: float, reach: int = 0) -> np.ndarray:
     """(GRID, GRID) (yaw bin, pitch bin) distribution: the level's own, except that a share
-    ``mix`` of the stones take their pitch from the bins *steeper up* than the level reaches
-    (up to the full +40 deg), uniformly; yaw stays uniform over the level's bins.
+    ``mix`` of the stones take their pitch from the bins *steeper up* than the level reaches,
+    uniformly: the next ``reach`` of them (0: all, up to the full +40 deg); yaw stays uniform
+    over the level's bins.
 
     Why (session 21): at level 5, 60 of 100 falls of the 178.2M walk came after a step up of
     more than 0.3 m (climbs of 0.38-0.52 m passed 20 of 340 times), and at level 3 (pitch up
@@ -124,11 +125,18 @@ def climb_mix_probs(level: int, mix: float) -> np.ndarray:
     steeper ups, but with them the wider yaw, r, tilts and steep downs at once; the walk
     mastered level 2 and improved level 3 (hazard per stone 0.085 -> 0.055) while level 5
     stood still, so the climbs are mixed into the level it trains at instead.
+
+    Why ``reach`` (session 21): mixed in at level 3 with reach 0 (0.1 of the stones, 183.0M-188.0M
+    steps), the training policy passed ~0.31 of the +32 deg climbs and ~0.01 of the +40 deg ones
+    (~1,000 of each per 1M steps), with no trend; each +40 deg stone ended its episode and taught
+    little, so reach 1 trains at the frontier, one bin beyond the level.
     """
-    if not 0 <= level <= MAX_LEVEL or not 0.0 <= mix < 1.0:
-        raise ValueError(f"climb_mix_probs needs level in 0..{MAX_LEVEL} and 0 <= mix < 1, got {level}, {mix}")
+    if not 0 <= level <= MAX_LEVEL or not 0.0 <= mix < 1.0 or reach < 0:
+        raise ValueError(f"climb_mix_probs needs level in 0..{MAX_LEVEL}, 0 <= mix < 1 and reach >= 0, "
+                         f"got {level}, {mix}, {reach}")
     c = GRID // 2
-    steep = np.arange(c + level + 1, GRID)  # pitch bins up beyond the level's
+    last = GRID if reach == 0 else min(GRID, c + level + 1 + reach)
+    steep = np.arange(c + level + 1, last)  # pitch bins up beyond the level's
     yaw = np.zeros(GRID)
     yaw[c - level:c + level + 1] = 1.0 / (2 * level + 1)
     pitch = np.zeros(GRID)
