@@ -126,7 +126,7 @@ def climb_mix_probs(level: int, mix: float, reach: int = 0) -> np.ndarray:
     mastered level 2 and improved level 3 (hazard per stone 0.085 -> 0.055) while level 5
     stood still, so the climbs are mixed into the level it trains at instead.
 
-    Why ``reach`` (session 21): mixed in at level 3 with reach 0 (0.1 of the stones, 183.0M-188.0M
+    Why ``reach`` (session 21): mixed in at level 3 with reach 0 (0.1 of the stones, 183.0M-188.2M
     steps), the training policy passed ~0.31 of the +32 deg climbs and ~0.01 of the +40 deg ones
     (~1,000 of each per 1M steps), with no trend; each +40 deg stone ended its episode and taught
     little, so reach 1 trains at the frontier, one bin beyond the level.
