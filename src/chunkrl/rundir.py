@@ -12,11 +12,20 @@ from chunkrl.errors import ChunkRLError
 from chunkrl.nets import atomic_write_json
 
 
-def git_commit() -> str:
+_PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+def git_commit(package_dir: Path = _PACKAGE_DIR) -> str:
+    """HEAD, with "-dirty" when the code that runs differs from it: the package's own files
+    (tracked or not) and the repo's pyproject.toml. Nothing else counts, because a run writes
+    its checkpoints and logs into tracked files of the same repo (training/, logs/), and those
+    made every resume's record "-dirty" whatever code it ran."""
     try:
-        root = Path(__file__).resolve().parent
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5)
-        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=root, capture_output=True, text=True, timeout=5)
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=package_dir, capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--", ".", ":(top)pyproject.toml"],
+            cwd=package_dir, capture_output=True, text=True, timeout=5,
+        )
         if out.returncode == 0:
             return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
