@@ -26,7 +26,7 @@ import json
 import numpy as np
 import torch
 
-from chunkrl.envs.humanoid_stones.env import landing_x
+from chunkrl.envs.humanoid_stones.env import landing_x, leading_foot
 from chunkrl.envs.humanoid_stones.physics import SENSOR_FEET_POS, SENSOR_ROOT_POS
 from chunkrl.envs.humanoid_stones.probe import add_rollout_args, expert_batch
 
@@ -73,12 +73,12 @@ def climbs(policy: str, level: int, dz_min: float = 0.3, window: int = 45, envs:
                 top = env.task.top[i]
                 if s >= 1 and top[s, 2] - top[s - 1, 2] > dz_min:
                     feet = env.physics.sensordata[i, SENSOR_FEET_POS].reshape(2, 3)
-                    foot = int(np.argmin(np.linalg.norm(feet[:, :2] - top[s, :2], axis=1)))
+                    foot = leading_foot(env.task, env.physics, i, s)
                     tx, ty = feet[1 - foot, :2] - top[s - 1, :2]
                     yaw0 = env.task.stone_yaw[i, s - 1]
                     open_climb[i] = {"dz": float(top[s, 2] - top[s - 1, 2]), "foot": foot, "top_z": float(top[s, 2]),
                                      # the leading foot's forward offset from the top centre, the stone's frame
-                                     "landing_x": landing_x(env.task, env.physics, i, s),
+                                     "landing_x": landing_x(env.task, env.physics, i, s, foot),
                                      "vx": float(obs[i, 1]),  # root forward velocity (yaw frame) at arrival
                                      # the leading ankle's height above the top (flat on it: 0.12 m)
                                      "landing_z": float(feet[foot, 2] - top[s, 2]),

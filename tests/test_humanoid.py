@@ -11,7 +11,7 @@ from gymnasium.utils.env_checker import check_env
 
 import chunkrl  # noqa: F401
 from chunkrl.envs.humanoid_stones import stones
-from chunkrl.envs.humanoid_stones.env import HumanoidStonesEnv, landing_offset
+from chunkrl.envs.humanoid_stones.env import HumanoidStonesEnv, landing_offset, leading_foot
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
 from chunkrl.envs.state import get_state, set_state
 
@@ -192,7 +192,9 @@ def test_stepping_onto_the_target_pays_the_bonus_once_and_advances():
             landing = info["landing_x"]
             # the foot nearest the top centre, forward in the stone's frame, by hand
             feet = env.physics.sensordata[0, 3:9].reshape(2, 3)[:, :2] - top[:2]
-            near = feet[np.argmin(np.linalg.norm(feet, axis=1))]
+            near_foot = int(np.argmin(np.linalg.norm(feet, axis=1)))
+            near = feet[near_foot]
+            lead = leading_foot(env.task, env.physics, 0, 1)
             yaw = env.task.stone_yaw[0, 1]
             by_hand = near[0] * np.cos(yaw) + near[1] * np.sin(yaw)
             left_by_hand = -near[0] * np.sin(yaw) + near[1] * np.cos(yaw)
@@ -206,6 +208,7 @@ def test_stepping_onto_the_target_pays_the_bonus_once_and_advances():
     # dropped with the root above the top centre: the ankles land within a few cm of it
     assert landing == pytest.approx(by_hand) and abs(landing) < 0.1
     assert offset == pytest.approx((by_hand, left_by_hand)) and abs(offset[1]) < 0.15
+    assert lead == near_foot
 
 
 def test_offscreen_render():

@@ -38,22 +38,31 @@ XML = Path(__file__).with_name("humanoid.xml")
 __all__ = ["XML", "SUBSTEPS", "HumanoidStonesEnv", "load_model", "step_outputs"]
 
 
-def landing_offset(task: StonesTask, physics: BatchPhysics, i: int, stone: int) -> tuple[float, float]:
-    """Row i has just arrived on ``stone``: the (forward, left) offset (m, the stone's frame) of the
-    foot (ankle) nearest its top centre; the top's back edge is at forward = -STONE_HALF[0] = -0.25 m."""
+def leading_foot(task: StonesTask, physics: BatchPhysics, i: int, stone: int) -> int:
+    """Row i has just arrived on ``stone``: which foot (0 or 1, SENSOR_FEET_POS order) arrived,
+    the one whose ankle is nearest the top centre in the horizontal plane."""
     feet = physics.sensordata[i, SENSOR_FEET_POS].reshape(2, 3)[:, :2] - task.top[i, stone, :2]
-    dx, dy = feet[np.argmin(np.hypot(feet[:, 0], feet[:, 1]))]
+    return int(np.argmin(np.hypot(feet[:, 0], feet[:, 1])))
+
+
+def landing_offset(task: StonesTask, physics: BatchPhysics, i: int, stone: int,
+                   foot: int | None = None) -> tuple[float, float]:
+    """Row i has just arrived on ``stone``: the (forward, left) offset (m, the stone's frame) of the
+    leading foot's ankle (``foot``, else ``leading_foot``) from the top centre; the top's back edge
+    is at forward = -STONE_HALF[0] = -0.25 m."""
+    foot = leading_foot(task, physics, i, stone) if foot is None else foot
+    dx, dy = physics.sensordata[i, SENSOR_FEET_POS].reshape(2, 3)[foot, :2] - task.top[i, stone, :2]
     c, s = np.cos(task.stone_yaw[i, stone]), np.sin(task.stone_yaw[i, stone])
     return float(c * dx + s * dy), float(-s * dx + c * dy)
 
 
-def landing_x(task: StonesTask, physics: BatchPhysics, i: int, stone: int) -> float:
+def landing_x(task: StonesTask, physics: BatchPhysics, i: int, stone: int, foot: int | None = None) -> float:
     """The forward part of ``landing_offset``.
 
     Why (session 19, ``scripts/climb_torques.py``): on the steps up of more than 0.3 m the walk
     (161.8M, level 5) passed 88 of the 111 climbs it landed ahead of -0.15 m and 4 of the 324 it
     landed behind -0.25 m (the heel in the air); evaluate's ``big_up_landings`` counts them."""
-    return landing_offset(task, physics, i, stone)[0]
+    return landing_offset(task, physics, i, stone, foot)[0]
 
 
 def step_outputs(task: StonesTask, physics: BatchPhysics, actions: np.ndarray, data: mujoco.MjData | None = None):
