@@ -555,6 +555,35 @@ def test_each_kind_of_policy_gets_the_humanoid_env_it_observes(tmp_path):
     assert policy_env_kwargs("humanoid", None) == {}
 
 
+def test_an_sb3_zip_gives_its_observation_size_without_loading_it(tmp_path, monkeypatch):
+    """policy_obs_dim reads an expert's size from the zip's metadata (the shipped humanoid expert:
+    the same as loading it), and falls back to loading a zip whose metadata lacks it."""
+    import json
+    import zipfile
+
+    import chunkrl.experts.expert as expert_mod
+    from chunkrl.runtime.build import policy_obs_dim
+    from chunkrl.shipped import shipped_expert_dir
+
+    shipped = shipped_expert_dir("humanoid")
+    loaded = expert_mod.load_expert(shipped).obs_dim
+    calls = []
+    real = expert_mod.load_expert
+    monkeypatch.setattr(expert_mod, "load_expert", lambda *a, **k: calls.append(a) or real(*a, **k))
+    assert policy_obs_dim(shipped) == loaded and calls == []
+    # the same zip with the shape taken out of its data JSON: policy_obs_dim must load it
+    bare = tmp_path / "bare.zip"
+    with zipfile.ZipFile(shipped / "model.zip") as src, zipfile.ZipFile(bare, "w") as dst:
+        for item in src.infolist():
+            blob = src.read(item)
+            if item.filename == "data":
+                data = json.loads(blob)
+                del data["observation_space"]["_shape"]
+                blob = json.dumps(data).encode()
+            dst.writestr(item, blob)
+    assert policy_obs_dim(bare) == loaded and len(calls) == 1
+
+
 def test_layouts_with_fixed_dimensions_and_a_longer_flat_start():
     """scripts/stone_hazard.py's options: a fixed dimension sits at its central bin while the others
     are drawn exactly as without; n_flat moves the end of the flat start."""

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import gymnasium as gym
+import numpy as np
 
 from chunkrl.errors import ChunkRLError
 from chunkrl.runtime.executors import ActionRepeatExecutor, Executor, FixedChunkExecutor, SingleStepExecutor
@@ -26,7 +27,24 @@ def policy_obs_dim(path: Path) -> int:
         return int(json.loads((path / "manifest.json").read_text())["obs_dim"])
     if is_chunk_policy_dir(path):
         return ChunkPolicy.load(path).obs_dim
+    zip_path = path / "model.zip" if path.is_dir() else path
+    shape = _sb3_obs_shape(zip_path) if zip_path.suffix == ".zip" and zip_path.is_file() else None
+    if shape is not None:  # read from the zip's metadata: no second load of the weights
+        return int(np.prod(shape))
     return load_expert(path).obs_dim
+
+
+def _sb3_obs_shape(zip_path: Path) -> list[int] | None:
+    """The observation shape an SB3 zip records in its ``data`` JSON (``observation_space``'s
+    ``_shape``), or None when it does not (then the caller loads the model to find out)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(zip_path) as z:
+            shape = json.loads(z.read("data")).get("observation_space", {}).get("_shape")
+    except (zipfile.BadZipFile, KeyError, ValueError):
+        return None
+    return [int(n) for n in shape] if isinstance(shape, list) else None
 
 
 def policy_env_kwargs(task: str | None, policy: Path | None) -> dict:
