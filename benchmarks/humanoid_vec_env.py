@@ -32,7 +32,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from chunkrl.envs.humanoid_stones.env import SUBSTEPS, XML
+from chunkrl.envs.humanoid_stones.env import SUBSTEPS, body_xml
 from chunkrl.envs.humanoid_stones.physics import CONTROL, FULLPHYSICS, load_model
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
 from chunkrl.runtime.build import policy_env_kwargs
@@ -117,7 +117,7 @@ def main():
         other = HumanoidStonesVecEnv(n, threads=args.threads, curriculum_level=5, n_slots=args.compare_slots, **kw)
         other.reset()
     ph = venv.physics
-    bare = load_model(XML, sensors=False)  # the env's bodies and stone slots, none of its sensors
+    bare = load_model(body_xml(venv.body), sensors=False)  # the env's body and stone slots, none of its sensors
     nstate = ph.state.shape[1]
     assert mujoco.mj_stateSize(bare, FULLPHYSICS) == nstate and bare.nsensordata == 0
     policy = None

@@ -11,7 +11,7 @@ from gymnasium.utils.env_checker import check_env
 
 import chunkrl  # noqa: F401
 from chunkrl.envs.humanoid_stones import stones
-from chunkrl.envs.humanoid_stones.env import HumanoidStonesEnv, landing_offset, leading_foot
+from chunkrl.envs.humanoid_stones.env import HumanoidStonesEnv, drop_height, landing_offset, leading_foot
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
 from chunkrl.envs.state import get_state, set_state
 
@@ -39,6 +39,39 @@ def test_mass_and_height(env):
     top = max(d.geom_xpos[g][2] + m.geom_rbound[g] * (m.geom_type[g] == mujoco.mjtGeom.mjGEOM_SPHERE) for g in body)
     bottom = min(d.geom_xpos[g][2] - m.geom_size[g][0] for g in body if "foot" in mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g))
     assert 1.55 <= top - bottom <= 1.65
+
+
+# Joint positions in the chest frame, rest pose (m), from ALLSTEPS's walker3d.xml (body offsets plus
+# each joint's own pos): what the "allsteps" body must reproduce.
+WALKER3D_JOINTS = {"abdomen_z": (0, 0, -0.175), "abdomen_x": (0, 0, -0.30), "right_hip_y": (0, -0.11, -0.38),
+                   "left_hip_y": (0, 0.11, -0.38), "right_knee": (0, -0.11, -0.783), "right_ankle": (0, -0.11, -1.223),
+                   "left_ankle": (0, 0.11, -1.223), "right_shoulder_x": (0, -0.23, 0.08),
+                   "right_elbow": (0, -0.51, 0.08), "left_elbow": (0, 0.51, 0.08)}
+
+
+@pytest.mark.parametrize("body", ["allsteps", "v1"])
+def test_bodies_joint_placement_mass_and_rest_height(body):
+    """The allsteps body puts every joint where walker3d.xml does and weighs 60.0 kg (allsteps.md:
+    density 1000); its soles touch z = 0 at rest (chest 1.268 m). v1 (sessions 1-23) keeps its own."""
+    from chunkrl.envs.humanoid_stones.env import BODIES
+
+    e = HumanoidStonesEnv(body=body)
+    m, d = e.model, mujoco.MjData(e.model)
+    mujoco.mj_forward(m, d)
+    chest = d.xpos[m.body("chest").id]
+    joints = {n: d.xanchor[m.joint(n).id] - chest for n in WALKER3D_JOINTS}
+    if body == "allsteps":
+        for n, want in WALKER3D_JOINTS.items():
+            np.testing.assert_allclose(joints[n], want, atol=1e-9, err_msg=n)
+        assert m.body_mass.sum() == pytest.approx(60.0, abs=0.05)
+    else:  # v1: the hips 0.47 m below the chest, the ankles 1.20 m
+        np.testing.assert_allclose(joints["right_hip_y"], (0, -0.09, -0.47), atol=1e-9)
+        np.testing.assert_allclose(joints["right_ankle"], (0, -0.09, -1.20), atol=1e-9)
+    soles = [g for g in range(m.ngeom) if "foot" in (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or "")]
+    assert min(d.geom_xpos[g][2] - m.geom_size[g][0] for g in soles) == pytest.approx(0.0, abs=1e-9)
+    assert set(BODIES) == {"allsteps", "v1"}
+    with pytest.raises(ValueError, match="body"):
+        HumanoidStonesEnv(body="T-1000")
 
 
 def test_21_hinges_with_listed_ranges_and_torques(env):
@@ -183,7 +216,7 @@ def test_stepping_onto_the_target_pays_the_bonus_once_and_advances():
     env = HumanoidStonesEnv(curriculum_level=0)
     env.reset(seed=0)
     top = env.stone_tops[1]
-    env.data.qpos[0:2], env.data.qpos[2] = top[:2], 1.33 + top[2]  # drop the body onto stone 1
+    env.data.qpos[0:2], env.data.qpos[2] = top[:2], drop_height(env.model) + top[2]  # drop the body onto stone 1
     mujoco.mj_forward(env.model, env.data)
     bonuses, reached, arrivals = [], 0, []
     for _ in range(40):
@@ -283,7 +316,7 @@ def test_sensor_readings_match_the_simulators_own_arrays():
     env = HumanoidStonesEnv(curriculum_level=0)
     env.reset(seed=0)
     top = env.stone_tops[1]
-    env.data.qpos[0:2], env.data.qpos[2] = top[:2], 1.33 + top[2]  # land on the target stone
+    env.data.qpos[0:2], env.data.qpos[2] = top[:2], drop_height(env.model) + top[2]  # land on the target stone
     mujoco.mj_forward(env.model, env.data)
     body = lambda n: mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_BODY, n)
     seen_touch = seen_target = 0
@@ -358,7 +391,7 @@ def _hop_along(step, place, target, stones_to_reach: int, max_steps: int = 60) -
 def _hop_single(env, stones_to_reach):
     def place(k):
         top = env.stone_tops[k]
-        env.data.qpos[0:2], env.data.qpos[2] = top[:2], 1.33 + top[2]
+        env.data.qpos[0:2], env.data.qpos[2] = top[:2], drop_height(env.model) + top[2]
         env.data.qvel[:] = 0.0
         mujoco.mj_forward(env.model, env.data)
     return _hop_along(lambda: env.step(np.zeros(21))[0], place, lambda: env.target, stones_to_reach)
@@ -404,7 +437,7 @@ def test_vec_env_moves_the_stone_slots_like_the_single_env():
     def place(k):
         for i in range(2):
             top = venv.task.top[i, k]
-            venv.physics.qpos[i, 0:2], venv.physics.qpos[i, 2] = top[:2], 1.33 + top[2]
+            venv.physics.qpos[i, 0:2], venv.physics.qpos[i, 2] = top[:2], drop_height(venv.model) + top[2]
             venv.physics.qvel[i] = 0.0
         venv.physics.warmstart[:] = 0.0
 

@@ -8,7 +8,7 @@ import pytest
 
 from chunkrl.envs.humanoid_stones.env import XML
 from chunkrl.envs.humanoid_stones.physics import load_model
-from chunkrl.envs.humanoid_stones.statics import SOLE_CENTRE, OneFootStatics, climb_hip_height
+from chunkrl.envs.humanoid_stones.statics import OneFootStatics, climb_hip_height
 
 
 @pytest.fixture(scope="module")
@@ -19,10 +19,10 @@ def statics():
 def test_the_foot_carries_the_weight_and_the_t_pose_centre_of_pressure_is_the_body_midline(statics):
     load = statics.load(statics.pose(0.0, 0.0, np.zeros(21)))
     np.testing.assert_allclose(load.force, [0.0, 0.0, statics.mass * 9.81], atol=1e-6)
-    assert load.hip_height == pytest.approx(0.34 + 0.39 + 0.12)
-    # Upright and symmetric, the weight acts on the midline, 0.09 m left of the right hip
+    assert load.hip_height == pytest.approx(0.403 + 0.44 + 0.045)  # hip-knee, knee-ankle, ankle-sole (walker3d.xml)
+    # Upright and symmetric, the weight acts on the midline, 0.11 m left of the right hip
     # (humanoid.xml), and a little ahead of the sole centre's x; not a pose one foot holds.
-    assert load.cop[1] == pytest.approx(0.09, abs=1e-6)
+    assert load.cop[1] == pytest.approx(0.11, abs=1e-6)
     assert not load.cop_inside()
 
 
@@ -47,7 +47,7 @@ def test_the_torques_and_the_foot_wrench_give_zero_acceleration(statics, held):
         d = mujoco.MjData(m)
         d.qpos[:] = qpos
         mujoco.mj_kinematics(m, d)
-        p = d.xpos[statics.foot] + d.xmat[statics.foot].reshape(3, 3) @ SOLE_CENTRE
+        p = d.xpos[statics.foot] + d.xmat[statics.foot].reshape(3, 3) @ statics.sole_centre
         mujoco.mj_comPos(m, d)
         # xfrc_applied acts at the body's centre of mass: move the moment there from the sole.
         d.xfrc_applied[statics.foot, :3] = load.force
@@ -65,7 +65,7 @@ def test_the_torques_found_hold_the_pose_on_a_stone_and_none_do_not(statics, hel
     data = mujoco.MjData(model)
     data.qpos[:] = qpos
     mujoco.mj_kinematics(model, data)
-    sole = data.xpos[statics.foot] + data.xmat[statics.foot].reshape(3, 3) @ SOLE_CENTRE
+    sole = data.xpos[statics.foot] + data.xmat[statics.foot].reshape(3, 3) @ statics.sole_centre
     change = {}
     for scale in (1.0, 0.0):
         d = mujoco.MjData(model)

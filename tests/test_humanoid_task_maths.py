@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from chunkrl.envs.humanoid_stones import task as T
+from chunkrl.envs.humanoid_stones.env import drop_height
 from chunkrl.envs.humanoid_stones.physics import SENSOR_FEET_COM, SENSOR_FEET_POS, SENSOR_ROOT_POS, SENSOR_ROOT_QUAT
 from chunkrl.envs.humanoid_stones.stones import GRID, N_STONES
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
@@ -127,6 +128,11 @@ def test_compiled_task_maths_match_the_numpy_rules(level, behind, termination):
         if step % 50 == 0:  # a few rows near the end of their sequence or of the episode
             task.target[:3] = N_STONES - 1 - np.arange(3) % 2
             task.steps[3:5] = T.MAX_STEPS - 1
+        if step % 50 == 25:  # a few rows dropped onto their target: arrivals and step bonuses
+            for i in range(5, 8):
+                top = task.top[i, task.target[i]]
+                physics.qpos[i, 0:2], physics.qpos[i, 2] = top[:2], drop_height(venv.model) + top[2]
+                physics.qvel[i] = 0.0
         physics.step(actions)
         task.steps += 1
         st = {k: np.copy(getattr(task, k)) for k in FIELDS}
@@ -177,16 +183,17 @@ def test_the_stone_behind_is_the_one_stood_on_then_the_one_just_touched():
 
 def test_the_tall_rule_measures_on_allsteps_points_or_on_the_body_frames():
     """ALLSTEPS ends an episode when its base (0.08 m above our chest's centre) is within 0.7 m of
-    the lower foot's centre of mass; the body frames (sessions 1-22) read ~0.155 m less for an
-    upright body on flat feet, so a chest lowered to a frames height of 0.65 m has fallen by that
-    measure and not by ALLSTEPS's."""
+    the lower foot's centre of mass; on the v1 body (sessions 1-23) the body frames (sessions 1-22)
+    read ~0.155 m less for an upright body on flat feet, so a chest lowered to a frames height of
+    0.65 m has fallen by that measure and not by ALLSTEPS's. On ALLSTEPS's body the ankle frame is on
+    the sole capsules' axis, so the two differ by the base's 0.08 m only."""
     from dataclasses import replace
 
     from chunkrl.experts.ppo import preset
 
     ends = {}
     for rule in T.TERMINATIONS:
-        venv = HumanoidStonesVecEnv(2, seed=0, curriculum_level=0, termination=rule)
+        venv = HumanoidStonesVecEnv(2, seed=0, curriculum_level=0, termination=rule, body="v1")
         venv.reset()
         ph = venv.task.read(venv.physics)
         gap = ph.tall_height - ph.height
@@ -200,6 +207,11 @@ def test_the_tall_rule_measures_on_allsteps_points_or_on_the_body_frames():
         ends[rule] = (fell, venv.task.fall_cause.copy(), terms[:, T.TERMS.index("tall")])
     assert np.all(ends["frames"][0]) and np.all(ends["frames"][1] == T.FALL_CAUSES.index("toppled"))
     assert not np.any(ends["allsteps"][0]) and np.all(ends["allsteps"][2] == T.TALL_BONUS)
+    venv = HumanoidStonesVecEnv(2, seed=0, curriculum_level=0)
+    venv.reset()
+    ph = venv.task.read(venv.physics)
+    gap = ph.tall_height - ph.height
+    assert np.all(np.abs(gap - 0.08) < 0.005), gap  # reset noise tilts the chest a little
     with pytest.raises(ValueError, match="termination"):
         T.StonesTask(venv.model, 1, 0, termination="pelvis")
     with pytest.raises(ValueError, match="termination"):
@@ -220,3 +232,37 @@ def test_a_run_config_written_before_the_termination_field_reads_as_frames(tmp_p
         (tmp_path / name / "config.json").write_text(json.dumps({"kind": "ppo-expert", "config": config}))
         got = read_run_config(tmp_path / name)
         assert got.termination == rule and got.env_kwargs()["termination"] == rule
+
+
+def test_a_run_config_written_before_the_body_field_reads_as_v1_and_policies_get_their_runs_body(tmp_path):
+    """A humanoid run configured before session 24 trained the v1 body; evaluate builds a policy's
+    env with its run's body (runtime/build.py policy_body): a run directory, a model.zip in one, a
+    chunk policy distilled from it; with no config, the default body."""
+    import json
+    from dataclasses import asdict, replace
+
+    from chunkrl.envs.humanoid_stones.env import BODY_DEFAULT
+    from chunkrl.experts.ppo import preset, read_run_config
+    from chunkrl.runtime.build import policy_body
+
+    cfg = asdict(preset("humanoid"))
+    assert cfg["body"] == BODY_DEFAULT == "allsteps"
+    old = {k: v for k, v in cfg.items() if k != "body"}
+    for name, config, body in (("old", old, "v1"), ("new", cfg, "allsteps")):
+        run = tmp_path / name
+        run.mkdir()
+        (run / "config.json").write_text(json.dumps({"kind": "ppo-expert", "config": config}))
+        (run / "model.zip").write_bytes(b"")
+        assert read_run_config(run).body == body and read_run_config(run).env_kwargs()["body"] == body
+        assert policy_body(run) == policy_body(run / "model.zip") == body
+        chunk = tmp_path / f"chunk-{name}"
+        chunk.mkdir()
+        (chunk / "config.json").write_text(json.dumps({"expert": str(run)}))
+        assert policy_body(chunk) == body
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    assert policy_body(bare) is None
+    with pytest.raises(ValueError, match="body"):
+        replace(preset("humanoid"), body="mannequin")
+    with pytest.raises(ValueError, match="body"):
+        HumanoidStonesVecEnv(1, body="mannequin")

@@ -20,9 +20,12 @@ def test_a_restored_row_continues_as_the_episode_it_was_taken_from():
     """The shipped expert walks two envs at level 0 until one arrives at stone 2 (the snapshot);
     restored into the other row, that row observes what the source observed and, given the same
     action, steps to the same observation and reward as the source; it keeps its own level."""
+    from chunkrl.runtime.build import policy_env_kwargs
+
     model = PPO.load(shipped_expert_dir("humanoid") / "model.zip", device="cpu")
     env = HumanoidStonesVecEnv(2, seed=3, curriculum_level=0, threads=1,
-                               visited=VisitedStartsConfig(share=0.5, min_target=2))
+                               visited=VisitedStartsConfig(share=0.5, min_target=2),
+                               **policy_env_kwargs("humanoid", shipped_expert_dir("humanoid")))
     obs = env.reset()
     for _ in range(200):
         obs, _, dones, _ = env.step(_mean_action(model, obs))

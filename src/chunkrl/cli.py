@@ -48,7 +48,7 @@ def cmd_train_expert(args) -> int:
                        visited_min_target=args.visited_min_target,
                        curriculum_ceiling=args.curriculum_ceiling,
                        curriculum_threshold=args.curriculum_threshold, climb_mix=args.climb_mix,
-                       climb_reach=args.climb_reach, termination=args.termination)
+                       climb_reach=args.climb_reach, termination=args.termination, body=args.body)
     e = ref["expert"]
     print(f"expert {args.task}: mean {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "
           f"{e['episodes']} episodes; reference ({ref['reference_policy']}) {ref['reference']['mean']:.1f}; "
@@ -75,7 +75,7 @@ def cmd_evaluate(args) -> int:
     from chunkrl.evaluation.evaluate import run_episodes, write_eval
     from chunkrl.runtime.build import build_executor
 
-    env = make_env(args.task, env_id=args.env_id, **_level_kwargs(args), **_policy_env_kwargs(args))
+    env = make_env(args.task, env_id=args.env_id, **{**_policy_env_kwargs(args), **_level_kwargs(args)})
     executor, desc = build_executor(args, env)
     result = run_episodes(env, executor, args.episodes, args.seed)
     reference = _reference_or_none(args.task, desc.get("expert"))
@@ -85,6 +85,7 @@ def cmd_evaluate(args) -> int:
         extra["curriculum_level"] = args.level  # the normalisation's reference is at the hardest level
     if args.task == "humanoid":
         extra["termination"] = env.unwrapped.task.termination
+        extra["body"] = env.unwrapped.body
     path = write_eval(Path(args.out), summary, extra)
     norm = f", normalised {summary['normalized_mean']:.3f} +- {summary['normalized_stderr']:.3f}" if "normalized_mean" in summary else ""
     print(f"{desc['policy']} [{desc['executor']}]: return {summary['mean']:.2f} +- {summary['stderr']:.2f} "
@@ -138,8 +139,13 @@ def _policy_env_kwargs(args) -> dict:
 
 def _level_kwargs(args) -> dict:
     """--level: the humanoid's curriculum level (default: the hardest, 5); --termination: how
-    its "tall" rule measures height (default "allsteps", task.py TERMINATIONS)."""
+    its "tall" rule measures height (default "allsteps", task.py TERMINATIONS); --body: the body,
+    over the one the policy's run recorded (runtime/build.py ``policy_body``)."""
     kwargs = {}
+    if getattr(args, "body", None) is not None:
+        if args.task != "humanoid":
+            raise ChunkRLError("--body picks the humanoid's body; other tasks have only one")
+        kwargs["body"] = args.body
     if getattr(args, "termination", None) is not None:
         if args.task != "humanoid":
             raise ChunkRLError("--termination is the humanoid's fall rule; other tasks have none")
@@ -322,8 +328,8 @@ def cmd_render(args) -> int:
         raise ChunkRLError(f"--out must end in .png (filmstrip) or .mp4, got {out.name}")
     if out.exists():
         raise ChunkRLError(f"{out} exists; choose another --out")
-    env = make_env(args.task, env_id=args.env_id, render_mode="rgb_array", **_level_kwargs(args),
-                   **_policy_env_kwargs(args))
+    env = make_env(args.task, env_id=args.env_id, render_mode="rgb_array",
+                   **{**_policy_env_kwargs(args), **_level_kwargs(args)})
     executor, desc = build_executor(args, env)
     frames = record_frames(env, executor, args.steps, args.seed, every=args.every, last=args.last)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -448,6 +454,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--termination", choices=["allsteps", "frames"],
                    help="humanoid: the points the fall rule measures height on (default allsteps, ALLSTEPS's; "
                         "frames: the body frames of runs before session 23); on --resume, recorded as a change")
+    t.add_argument("--body", choices=["allsteps", "v1"],
+                   help="humanoid: the body (default allsteps, ALLSTEPS's walker3d.xml placement; v1: the body of "
+                        "runs before session 24); on --resume, recorded as a change (the weights carry over)")
     t.add_argument("--n-epochs", type=_positive_int, metavar="K",
                    help="PPO epochs per update (default: the task preset, 10); on --resume, recorded as a change")
     t.add_argument("--gamma", type=float, metavar="G",
@@ -497,6 +506,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--termination", choices=["allsteps", "frames"],
                    help="humanoid: the points the fall rule measures height on (default allsteps; frames: "
                         "the body frames of sessions 1-22)")
+    e.add_argument("--body", choices=["allsteps", "v1"],
+                   help="humanoid: the body (default: the one the policy's run trained, else allsteps; v1: the "
+                        "body of sessions 1-23)")
     e.add_argument("--expert", help="single-step expert for repeat/adaptive/variable (default: the policy's own)")
     e.add_argument("--value", help="chunked-value dir (from fit-value) for --executor adaptive|variable")
     e.add_argument("--rho", type=float, help="regret threshold ratio in (0, 1) (Algorithm 2)")

@@ -172,6 +172,9 @@ class PPOExpertConfig:
     """Humanoid: the points the "tall" fall rule measures height on (task.py TERMINATIONS).
     A config.json without the field was written before session 23 and trained on "frames"
     (``read_run_config`` reads it so)."""
+    body: str = "allsteps"
+    """Humanoid: the body trained (envs/humanoid_stones/env.py BODIES). A config.json without the
+    field was written before session 24 and trained the "v1" body (``read_run_config`` reads it so)."""
 
     def __post_init__(self):
         if self.actor not in ("mlp", "allsteps"):
@@ -230,12 +233,19 @@ class PPOExpertConfig:
 
         if self.termination not in TERMINATIONS:
             raise ValueError(f"termination must be one of {TERMINATIONS}, got {self.termination!r}")
+        from chunkrl.envs.humanoid_stones.env import BODIES
+
+        if self.body not in BODIES:
+            raise ValueError(f"body must be one of {tuple(BODIES)}, got {self.body!r}")
+        if self.task != "humanoid" and self.body != "allsteps":
+            raise ValueError(f"body is a humanoid setting, not {self.task!r}'s")
 
     def env_kwargs(self) -> dict:
         """The task env's settings this run trains and evaluates with (make_env's kwargs)."""
         if self.task != "humanoid":
             return {}
-        return {"termination": self.termination, **({"observe_behind": True} if self.observe_behind else {})}
+        return {"termination": self.termination, "body": self.body,
+                **({"observe_behind": True} if self.observe_behind else {})}
 
     def sampling_config(self):
         from chunkrl.envs.humanoid_stones.curriculum import AdaptiveSamplingConfig
@@ -561,7 +571,8 @@ def make_vec(cfg: PPOExpertConfig, level: int = 0):
 
         return VecMonitor(HumanoidStonesVecEnv(cfg.n_envs, seed=cfg.seed, curriculum_level=level,
                                                stall_steps=cfg.stall_steps, observe_behind=cfg.observe_behind,
-                                               visited=cfg.visited_config(), termination=cfg.termination),
+                                               visited=cfg.visited_config(), termination=cfg.termination,
+                                               body=cfg.body),
                           info_keywords=("stones_reached",))
     from stable_baselines3.common.env_util import make_vec_env
 
@@ -608,6 +619,7 @@ def read_run_config(run: Path) -> PPOExpertConfig:
     saved = {k: tuple(v) if isinstance(v, list) else v for k, v in meta["config"].items()}
     if saved.get("task") == "humanoid":
         saved.setdefault("termination", "frames")  # what runs configured before the field trained on
+        saved.setdefault("body", "v1")
     return PPOExpertConfig(**saved)
 
 
@@ -708,7 +720,7 @@ RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_lev
                     "adaptive_normalise", "adaptive_target", "adaptive_sharpness", "ent_coef", "mirror_coef",
                     "mirror_fraction", "n_epochs", "curriculum_floor", "gamma", "observe_behind", "learning_rate",
                     "lr_min", "action_std_reset", "visited_starts", "visited_min_target",
-                    "curriculum_ceiling", "curriculum_threshold", "climb_mix", "climb_reach", "termination")
+                    "curriculum_ceiling", "curriculum_threshold", "climb_mix", "climb_reach", "termination", "body")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 

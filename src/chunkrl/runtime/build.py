@@ -48,14 +48,40 @@ def _sb3_obs_shape(zip_path: Path) -> list[int] | None:
 
 
 def policy_env_kwargs(task: str | None, policy: Path | None) -> dict:
-    """The task env's settings that give ``policy`` the observation it was trained on: the
-    humanoid's 65-value observation (the stone behind the target) for a 65-value policy; {} else
-    (the task's default env, and a mismatch is reported where the policy is loaded)."""
+    """The task env's settings that give ``policy`` the observation and body it was trained on:
+    the humanoid's 65-value observation (the stone behind the target) for a 65-value policy, and
+    the body its run recorded (``policy_body``); {} for other tasks (the task's default env, and a
+    mismatch is reported where the policy is loaded)."""
     if task != "humanoid" or policy is None or not Path(policy).exists():
         return {}
     from chunkrl.envs.humanoid_stones.task import OBS_DIM_BEHIND
 
-    return {"observe_behind": True} if policy_obs_dim(Path(policy)) == OBS_DIM_BEHIND else {}
+    kwargs = {"observe_behind": True} if policy_obs_dim(Path(policy)) == OBS_DIM_BEHIND else {}
+    body = policy_body(Path(policy))
+    return {**kwargs, "body": body} if body is not None else kwargs
+
+
+def policy_body(policy: Path) -> str | None:
+    """The humanoid body a policy was trained on, from the config.json of its directory (or of the
+    directory a model.zip lies in): a PPO expert run's ``body`` (a run configured before the
+    field: "v1", experts/ppo.py ``read_run_config``), or a chunk policy's expert's. None when no
+    config says (the env's default body is used)."""
+    folder = policy if policy.is_dir() else policy.parent
+    path = folder / "config.json"
+    if not path.is_file():
+        return None
+    try:
+        meta = json.loads(path.read_text())
+    except ValueError:
+        return None
+    if meta.get("kind") == "ppo-expert":
+        from chunkrl.experts.ppo import read_run_config
+
+        return read_run_config(folder).body
+    expert = meta.get("expert")
+    if expert and Path(expert).exists() and Path(expert).resolve() != folder.resolve():
+        return policy_body(Path(expert))
+    return None
 
 
 def expert_path_for(args, chunk_dir: Path | None) -> Path:

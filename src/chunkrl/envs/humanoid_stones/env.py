@@ -1,7 +1,8 @@
 """Humanoid stepping stones (thesis §6.1): the ALLSTEPS task ported to MuJoCo.
 
 Facts and their sources: ``shared/reference/allsteps.md``. The body is ``humanoid.xml``
-(21 torque-controlled hinges, 1.62 m, 59.5 kg). Torque control at 60 Hz with 4 physics
+(21 torque-controlled hinges, 1.62 m, 60.0 kg; ``body="v1"``: the 59.5 kg body of sessions 1-23,
+``BODIES``). Torque control at 60 Hz with 4 physics
 substeps of 1/240 s; 1000-step episodes; stones float (no ground), a fall ends the
 episode. Observation: the 60-value paper version (50 robot values clipped to +-5, then 5
 values for each of the next two stones); ``observe_behind=True``: 65, the stone behind the
@@ -37,8 +38,29 @@ from chunkrl.envs.humanoid_stones.physics import SENSOR_FEET_POS, SUBSTEPS, Batc
 from chunkrl.envs.humanoid_stones.stones import MAX_LEVEL
 from chunkrl.envs.humanoid_stones.task import CONTROL_HZ, DT, FALL_CAUSES, FALL_PENALTY, OBS_ROBOT, TERMS, StonesTask
 
-XML = Path(__file__).with_name("humanoid.xml")
-__all__ = ["XML", "SUBSTEPS", "HumanoidStonesEnv", "load_model", "step_outputs"]
+BODIES = {"allsteps": Path(__file__).with_name("humanoid.xml"), "v1": Path(__file__).with_name("humanoid_v1.xml")}
+"""The bodies an env can be built with (``body=``): "allsteps", ALLSTEPS's walker3d.xml placement
+(the default since session 24); "v1", the body of sessions 1-23 (joints at the capsules' ends,
+ankle 0.12 m above the sole, arms down), kept for the experts trained on it. A run's config and
+a shipped expert record theirs (experts/ppo.py ``PPOExpertConfig.body``)."""
+BODY_DEFAULT = "allsteps"
+XML = BODIES[BODY_DEFAULT]
+__all__ = ["BODIES", "BODY_DEFAULT", "XML", "SUBSTEPS", "HumanoidStonesEnv", "body_xml", "drop_height", "load_model",
+           "step_outputs"]
+
+
+def body_xml(body: str) -> Path:
+    """The MJCF file of ``body`` (a key of BODIES); a clear error on any other name."""
+    if body not in BODIES:
+        raise ValueError(f"body must be one of {tuple(BODIES)}, got {body!r}")
+    return BODIES[body]
+
+
+def drop_height(model: mujoco.MjModel) -> float:
+    """The chest height above a stone's top at which the body, in its rest pose, has its soles
+    1 cm up, as a reset starts it (task.py ``reset_one``): the body's rest height + 0.01 m
+    (1.278 m for the allsteps body, 1.33 m for v1)."""
+    return float(model.body("chest").pos[2]) + 0.01
 
 
 def leading_foot(task: StonesTask, physics: BatchPhysics, i: int, stone: int) -> int:
@@ -101,8 +123,11 @@ class HumanoidStonesEnv(gym.Env):
     dt = DT
 
     def __init__(self, curriculum_level: int = MAX_LEVEL, render_mode: str | None = None,
-                 model: mujoco.MjModel | None = None, observe_behind: bool = False, termination: str = "allsteps"):
-        self.model = model if model is not None else load_model(XML)
+                 model: mujoco.MjModel | None = None, observe_behind: bool = False, termination: str = "allsteps",
+                 body: str = BODY_DEFAULT):
+        xml = body_xml(body)  # checked even when ``model`` is given
+        self.body = body
+        self.model = model if model is not None else load_model(xml)
         self.data = mujoco.MjData(self.model)
         """The simulation after the last step (stepped by ``physics``; edits before a step are used)."""
         self.physics = BatchPhysics(self.model, 1, threads=1)

@@ -1,20 +1,23 @@
-<!-- ALLSTEPS-style humanoid on floating stepping stones (facts: shared/reference/allsteps.md).
-     21 actuated hinges, torque = gear x action with gear = the torque limit (N m). Density 1010: the listed
-     geometry at density 1000 weighs 58.95 kg with MuJoCo's exact capsule volumes; 1010 gives 59.5 kg,
-     between the thesis's 59 kg and ALLSTEPS's "about 60".
+<!-- ALLSTEPS's humanoid on floating stepping stones (facts: shared/reference/allsteps.md; the joints'
+     and geoms' placement from ALLSTEPS's walker3d.xml, belinghy/SteppingStone, read in session 24).
+     21 actuated hinges, torque = gear x action with gear = the torque limit (N m; allsteps.md: the
+     file's own gear section is ignored by PyBullet, the limits live in ALLSTEPS's code).
+     Body frames sit at their joints (walker3d.xml puts them elsewhere and offsets the joints), so
+     the positions below are walker3d.xml's, moved: in the chest frame the abdomen_z/y joints are at
+     z -0.175, abdomen_x at -0.30, the hips at (0, +-0.11, -0.38), the knees at -0.783, the ankles at
+     -1.223 with the sole capsules on the ankle's axis (sole at -1.268); the shoulders at
+     (0, +-0.23, 0.08) with the arms along -+y (a T pose at zero angles) and two shoulder spheres r 0.05
+     at (0, +-0.15, 0.08) on the chest; the head at +0.25. The chest starts at 1.268 so the soles touch
+     z = 0 (walker3d.xml's 1.32 puts them 0.052 m up). Height 1.618 m; density 1000 as in
+     allsteps.md: 60.0 kg.
      Body geoms (contype 2, conaffinity 1) collide with stones (contype 1, conaffinity 2) but not
      with each other, except the explicit left/right leg pairs below (PyBullet skipped all
      ancestor pairs; skipping all self-contacts but leg-leg is our simplification).
+     walker3d.xml's hip-knee tendons are not modelled: PyBullet's importer ignores tendons.
      The stones (mocap boxes of class "stone") are appended by physics.load_model, which
      chooses how many stone slots the model has.
-     Known deviation (found in session 23, not changed: the expert trained 200M+ steps on this body):
-     allsteps.md gives the geoms' sizes, not the joints' offsets, and this file put the joints at
-     the capsules' ends. ALLSTEPS's own walker3d.xml (belinghy/SteppingStone) has the hip joints
-     0.38 m below the chest's centre (here 0.47), hip to knee 0.403 m (0.34), knee to ankle 0.44 m
-     (0.39), the ankle at the sole capsules' axis, 0.045 m above the sole (0.12), the hips 0.11 m
-     apart from the midline (0.09), the shoulders 0.23 m (0.19) with the arms modelled sideways, and
-     two shoulder spheres r 0.05 on the chest; the totals (1.62 m, hip joint to sole 0.888 m against
-     0.85 m) are close. -->
+     humanoid_v1.xml is the body of sessions 1-23 (joints at the capsules' ends, arms down), kept
+     for the experts trained on it (env.py BODIES). -->
 <mujoco model="allsteps_humanoid">
   <compiler angle="degree" inertiafromgeom="true" autolimits="true"/>
   <option timestep="0.004166666666666667" gravity="0 0 -9.81" integrator="implicitfast"/>
@@ -22,7 +25,7 @@
   <visual><global offwidth="640" offheight="480"/></visual>
   <default>
     <joint damping="0.1" armature="0.01" limited="true"/>
-    <geom type="capsule" density="1010" friction="1.2 0.1 0.1" condim="3" contype="2" conaffinity="1" rgba="0.8 0.6 0.4 1"/>
+    <geom type="capsule" density="1000" friction="1.2 0.1 0.1" condim="3" contype="2" conaffinity="1" rgba="0.8 0.6 0.4 1"/>
     <motor ctrlrange="-1 1" ctrllimited="true"/>
     <default class="stone">
       <geom contype="1" conaffinity="2" friction="1.0 0.1 0.1" density="0"/>
@@ -33,73 +36,75 @@
   </asset>
   <worldbody>
     <light name="sun" pos="0 0 6" dir="0 0 -1" directional="true"/>
-    <body name="chest" pos="0 0 1.32">
+    <body name="chest" pos="0 0 1.268">
       <camera name="track" mode="trackcom" pos="0 -3.2 0.3" xyaxes="1 0 0 0 0.2 1"/>
       <freejoint name="root"/>
       <geom name="torso" type="sphere" size="0.14"/>
-      <geom name="head" type="sphere" pos="0 0 0.20" size="0.10"/>
+      <geom name="head" type="sphere" pos="0 0 0.25" size="0.10"/>
+      <geom name="right_shoulder" type="sphere" pos="0 -0.15 0.08" size="0.05"/>
+      <geom name="left_shoulder" type="sphere" pos="0 0.15 0.08" size="0.05"/>
 
-      <body name="right_upper_arm" pos="0 -0.190 0.08">
-        <joint name="right_shoulder_x" axis="-1 0 0" range="-60 100"/>
-        <joint name="right_shoulder_z" axis="0 0 -1" range="-35 120"/>
-        <joint name="right_shoulder_y" axis="0 -1 0" range="-60 60"/>
-        <geom name="right_upper_arm" fromto="0 0 0 0 0 -0.25" size="0.035"/>
-        <body name="right_lower_arm" pos="0 0 -0.28">
-          <joint name="right_elbow" axis="0 -1 0" range="0 120"/>
-          <geom name="right_lower_arm" fromto="0 0 0 0 0 -0.25" size="0.035"/>
-          <geom name="right_hand" type="sphere" pos="0 0 -0.29" size="0.04"/>
+      <body name="right_upper_arm" pos="0 -0.23 0.08">
+        <joint name="right_shoulder_x" axis="1 0 0" range="-60 100"/>
+        <joint name="right_shoulder_z" axis="0 0 1" range="-35 120"/>
+        <joint name="right_shoulder_y" axis="0 1 0" range="-60 60"/>
+        <geom name="right_upper_arm" fromto="0 0 0 0 -0.25 0" size="0.035"/>
+        <body name="right_lower_arm" pos="0 -0.28 0">
+          <joint name="right_elbow" axis="0 0 1" range="0 120"/>
+          <geom name="right_lower_arm" fromto="0 0 0 0 -0.25 0" size="0.035"/>
+          <geom name="right_hand" type="sphere" pos="0 -0.30 0" size="0.04"/>
         </body>
       </body>
 
-      <body name="left_upper_arm" pos="0 0.190 0.08">
-        <joint name="left_shoulder_x" axis="1 0 0" range="-60 100"/>
-        <joint name="left_shoulder_z" axis="0 0 1" range="-35 120"/>
-        <joint name="left_shoulder_y" axis="0 -1 0" range="-60 60"/>
-        <geom name="left_upper_arm" fromto="0 0 0 0 0 -0.25" size="0.035"/>
-        <body name="left_lower_arm" pos="0 0 -0.28">
-          <joint name="left_elbow" axis="0 -1 0" range="0 120"/>
-          <geom name="left_lower_arm" fromto="0 0 0 0 0 -0.25" size="0.035"/>
-          <geom name="left_hand" type="sphere" pos="0 0 -0.29" size="0.04"/>
+      <body name="left_upper_arm" pos="0 0.23 0.08">
+        <joint name="left_shoulder_x" axis="-1 0 0" range="-60 100"/>
+        <joint name="left_shoulder_z" axis="0 0 -1" range="-35 120"/>
+        <joint name="left_shoulder_y" axis="0 1 0" range="-60 60"/>
+        <geom name="left_upper_arm" fromto="0 0 0 0 0.25 0" size="0.035"/>
+        <body name="left_lower_arm" pos="0 0.28 0">
+          <joint name="left_elbow" axis="0 0 -1" range="0 120"/>
+          <geom name="left_lower_arm" fromto="0 0 0 0 0.25 0" size="0.035"/>
+          <geom name="left_hand" type="sphere" pos="0 0.30 0" size="0.04"/>
         </body>
       </body>
-      <body name="waist" pos="0 0 -0.24">
+      <body name="waist" pos="0 0 -0.175">
         <joint name="abdomen_z" axis="0 0 1" range="-35 35"/>
         <joint name="abdomen_y" axis="0 1 0" range="-80 15"/>
-        <geom name="waist" type="sphere" size="0.09"/>
-        <body name="pelvis" pos="0 0 -0.18">
+        <geom name="waist" type="sphere" pos="0 0 0.005" size="0.09"/>
+        <body name="pelvis" pos="0 0 -0.125">
           <joint name="abdomen_x" axis="1 0 0" range="-25 25"/>
           <geom name="butt" type="sphere" size="0.11"/>
 
-        <body name="right_thigh" pos="0 -0.090 -0.05">
+        <body name="right_thigh" pos="0 -0.110 -0.08">
           <joint name="right_hip_x" axis="1 0 0" range="-25 5"/>
           <joint name="right_hip_z" axis="0 0 1" range="-40 35"/>
           <joint name="right_hip_y" axis="0 1 0" range="-100 20"/>
           <geom name="right_hip" type="sphere" size="0.08"/>
-          <geom name="right_thigh" fromto="0 0 -0.02 0 0 -0.32" size="0.065"/>
-          <body name="right_shin" pos="0 0 -0.34">
+          <geom name="right_thigh" fromto="0 0 -0.06 0 0 -0.36" size="0.065"/>
+          <body name="right_shin" pos="0 0 -0.403">
             <joint name="right_knee" axis="0 -1 0" range="-150 0"/>
-            <geom name="right_shin" fromto="0 0 0 0 0 -0.34" size="0.055"/>
-            <body name="right_foot" pos="0 0 -0.39">
+            <geom name="right_shin" fromto="0 0 -0.02 0 0 -0.36" size="0.055"/>
+            <body name="right_foot" pos="0 0 -0.44">
               <joint name="right_ankle" axis="0 1 0" range="-20 40"/>
-              <geom name="right_foot_a" fromto="-0.04 0.025 -0.075 0.18 0.025 -0.075" size="0.045" friction="1.2"/>
-              <geom name="right_foot_b" fromto="-0.04 -0.025 -0.075 0.18 -0.025 -0.075" size="0.045" friction="1.2"/>
+              <geom name="right_foot_a" fromto="-0.04 0.02 0 0.18 0.03 0" size="0.045" friction="1.2"/>
+              <geom name="right_foot_b" fromto="-0.04 -0.02 0 0.18 -0.03 0" size="0.045" friction="1.2"/>
             </body>
           </body>
         </body>
 
-        <body name="left_thigh" pos="0 0.090 -0.05">
+        <body name="left_thigh" pos="0 0.110 -0.08">
           <joint name="left_hip_x" axis="-1 0 0" range="-25 5"/>
           <joint name="left_hip_z" axis="0 0 -1" range="-40 35"/>
           <joint name="left_hip_y" axis="0 1 0" range="-100 20"/>
           <geom name="left_hip" type="sphere" size="0.08"/>
-          <geom name="left_thigh" fromto="0 0 -0.02 0 0 -0.32" size="0.065"/>
-          <body name="left_shin" pos="0 0 -0.34">
+          <geom name="left_thigh" fromto="0 0 -0.06 0 0 -0.36" size="0.065"/>
+          <body name="left_shin" pos="0 0 -0.403">
             <joint name="left_knee" axis="0 -1 0" range="-150 0"/>
-            <geom name="left_shin" fromto="0 0 0 0 0 -0.34" size="0.055"/>
-            <body name="left_foot" pos="0 0 -0.39">
+            <geom name="left_shin" fromto="0 0 -0.02 0 0 -0.36" size="0.055"/>
+            <body name="left_foot" pos="0 0 -0.44">
               <joint name="left_ankle" axis="0 1 0" range="-20 40"/>
-              <geom name="left_foot_a" fromto="-0.04 0.025 -0.075 0.18 0.025 -0.075" size="0.045" friction="1.2"/>
-              <geom name="left_foot_b" fromto="-0.04 -0.025 -0.075 0.18 -0.025 -0.075" size="0.045" friction="1.2"/>
+              <geom name="left_foot_a" fromto="-0.04 0.02 0 0.18 0.03 0" size="0.045" friction="1.2"/>
+              <geom name="left_foot_b" fromto="-0.04 -0.02 0 0.18 -0.03 0" size="0.045" friction="1.2"/>
             </body>
           </body>
         </body>

@@ -33,12 +33,21 @@ from scipy.optimize import minimize
 
 from chunkrl.envs.humanoid_stones.physics import load_model
 
-# The sole in the foot body's frame (humanoid.xml): two capsules r 0.045 at z -0.075 from x
-# -0.04 to 0.18 at y +-0.025, so a flat foot touches the ground along those two lines.
-SOLE_Z = -0.075 - 0.045
+# The sole in the foot body's frame (humanoid.xml): two capsules r 0.045 from x -0.04 to 0.18,
+# y +-0.02..0.03 (v1: +-0.025), so a flat foot touches the ground along those two lines. Their
+# height in the foot frame is the body's (0: on the ankle's axis; v1 -0.075): ``sole_centre``.
 SOLE_X = (-0.04, 0.18)
 SOLE_Y = (-0.025, 0.025)
-SOLE_CENTRE = np.array([0.5 * (SOLE_X[0] + SOLE_X[1]), 0.0, SOLE_Z])
+
+
+def sole_centre(model: mujoco.MjModel, foot: int) -> np.ndarray:
+    """(3,) the sole's centre in body ``foot``'s frame: x mid-sole, y 0, z the lowest point of its
+    capsules (their axes' height less the radius; the capsules lie flat in the foot frame)."""
+    geoms = np.flatnonzero(model.geom_bodyid == foot)
+    if geoms.size == 0:
+        raise ValueError(f"body {foot} has no geoms")
+    z = float(np.min(model.geom_pos[geoms, 2] - model.geom_size[geoms, 0]))
+    return np.array([0.5 * (SOLE_X[0] + SOLE_X[1]), 0.0, z])
 
 
 @dataclass(frozen=True)
@@ -79,6 +88,7 @@ class OneFootStatics:
         self.thigh = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"{foot}_thigh")
         other = "left" if foot == "right" else "right"
         self.free_foot = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"{other}_foot")
+        self.sole_centre = sole_centre(m, self.foot)  # the same for both feet (mirror images)
         hinges = [j for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
         self.hinge_qpos = np.array([m.jnt_qposadr[j] for j in hinges])
         self.hinge_dof = np.array([m.jnt_dofadr[j] for j in hinges])
@@ -108,7 +118,7 @@ class OneFootStatics:
         d.qacc[:] = 0.0
         mujoco.mj_inverse(m, d)
         R = d.xmat[self.foot].reshape(3, 3)
-        p = d.xpos[self.foot] + R @ SOLE_CENTRE
+        p = d.xpos[self.foot] + R @ self.sole_centre
         mujoco.mj_jac(m, d, self._jacp, self._jacr, p, self.foot)
         J = np.vstack([self._jacp, self._jacr])  # (6, nv): generalised force of a wrench = J^T w
         w = np.linalg.solve(J[:, :6].T, d.qfrc_inverse[:6])
@@ -117,9 +127,9 @@ class OneFootStatics:
         F, M = w[:3], w[3:]
         # Moment about a point c on the sole plane: M - (c - p) x F has no horizontal part at the CoP.
         offset_world = np.array([-M[1] / F[2], M[0] / F[2], 0.0]) if F[2] > 0 else np.full(3, np.inf)
-        cop = (R.T @ offset_world)[:2] + SOLE_CENTRE[:2]
+        cop = (R.T @ offset_world)[:2] + self.sole_centre[:2]
         hip = d.xpos[self.thigh][2] - p[2]
-        free = d.xpos[self.free_foot] + d.xmat[self.free_foot].reshape(3, 3) @ SOLE_CENTRE
+        free = d.xpos[self.free_foot] + d.xmat[self.free_foot].reshape(3, 3) @ self.sole_centre
         gap = min(mujoco.mj_geomDistance(m, d, g1, g2, 1.0, self._fromto) for g1, g2 in self.leg_pairs)
         return StaticLoad(torque=torque, ratio=torque / self.gear, force=F.copy(), moment=M.copy(), cop=cop,
                           hip_height=float(hip), foot_tilt=R[:2, 2].copy(), free_foot=R.T @ (free - p),
@@ -182,7 +192,7 @@ def climb_hip_height(dz: float, foot_gap: float, reach: float) -> float:
     """The leading hip's height above the high stone when the trailing foot can last push.
 
     The hips sit at about one height; the trailing hip is at most ``reach`` (hip joint to sole,
-    leg straight: 0.85 m flat-footed, more on the toes) from the trailing sole, which lies
+    leg straight: 0.888 m flat-footed (v1 body 0.85), more on the toes) from the trailing sole, which lies
     ``foot_gap`` m behind the leading foot (the hip is above the leading foot, where its weight
     must go) and ``dz`` m below it.
     """

@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from chunkrl.envs.humanoid_stones.env import XML, HumanoidStonesEnv, load_model, step_outputs
+from chunkrl.envs.humanoid_stones.env import BODY_DEFAULT, HumanoidStonesEnv, body_xml, load_model, step_outputs
 from chunkrl.envs.humanoid_stones.physics import BatchPhysics
 from chunkrl.envs.humanoid_stones.stones import N_SLOTS, check_cell_probs
 from chunkrl.envs.humanoid_stones.task import TERMS, StonesTask
@@ -28,14 +28,16 @@ from chunkrl.envs.humanoid_stones.visited import VisitedStarts, VisitedStartsCon
 class HumanoidStonesVecEnv(VecEnv):
     def __init__(self, num_envs: int, seed: int = 0, curriculum_level: int = 0, threads: int = 2,
                  stall_steps: int | None = None, n_slots: int = N_SLOTS, observe_behind: bool = False,
-                 visited: VisitedStartsConfig | None = None, termination: str = "allsteps"):
+                 visited: VisitedStartsConfig | None = None, termination: str = "allsteps",
+                 body: str = BODY_DEFAULT):
         if num_envs < 1 or threads < 1:
             raise ValueError("num_envs and threads must be >= 1")
-        self.model = load_model(XML, n_slots)  # n_slots: stone bodies (stones.py, "Stone slots")
+        self.body = body
+        self.model = load_model(body_xml(body), n_slots)  # n_slots: stone bodies (stones.py, "Stone slots")
         self.physics = BatchPhysics(self.model, num_envs, threads)
         self._scratch = mujoco.MjData(self.model)  # resets are built here, then loaded into a row
         self.task = StonesTask(self.model, num_envs, curriculum_level, stall_steps, observe_behind, termination)
-        spaces = HumanoidStonesEnv(model=self.model, observe_behind=observe_behind)
+        spaces = HumanoidStonesEnv(model=self.model, observe_behind=observe_behind, body=body)
         super().__init__(num_envs, spaces.observation_space, spaces.action_space)
         self._actions = np.zeros((num_envs, self.model.nu))
         self._next_seed = [seed + i * 1_000_003 for i in range(num_envs)]

@@ -1,0 +1,152 @@
+<!-- The v1 body (sessions 1-23; env.py BODIES "v1"), kept for the experts trained on it; humanoid.xml is
+     ALLSTEPS's body. ALLSTEPS-style humanoid on floating stepping stones (facts: shared/reference/allsteps.md).
+     21 actuated hinges, torque = gear x action with gear = the torque limit (N m). Density 1010: the listed
+     geometry at density 1000 weighs 58.95 kg with MuJoCo's exact capsule volumes; 1010 gives 59.5 kg,
+     between the thesis's 59 kg and ALLSTEPS's "about 60".
+     Body geoms (contype 2, conaffinity 1) collide with stones (contype 1, conaffinity 2) but not
+     with each other, except the explicit left/right leg pairs below (PyBullet skipped all
+     ancestor pairs; skipping all self-contacts but leg-leg is our simplification).
+     The stones (mocap boxes of class "stone") are appended by physics.load_model, which
+     chooses how many stone slots the model has.
+     Its deviation (found in session 23, mended in humanoid.xml in session 24):
+     allsteps.md gives the geoms' sizes, not the joints' offsets, and this file put the joints at
+     the capsules' ends. ALLSTEPS's own walker3d.xml (belinghy/SteppingStone) has the hip joints
+     0.38 m below the chest's centre (here 0.47), hip to knee 0.403 m (0.34), knee to ankle 0.44 m
+     (0.39), the ankle at the sole capsules' axis, 0.045 m above the sole (0.12), the hips 0.11 m
+     apart from the midline (0.09), the shoulders 0.23 m (0.19) with the arms modelled sideways, and
+     two shoulder spheres r 0.05 on the chest; the totals (1.62 m, hip joint to sole 0.888 m against
+     0.85 m) are close. -->
+<mujoco model="allsteps_humanoid">
+  <compiler angle="degree" inertiafromgeom="true" autolimits="true"/>
+  <option timestep="0.004166666666666667" gravity="0 0 -9.81" integrator="implicitfast"/>
+  <size nconmax="200"/>
+  <visual><global offwidth="640" offheight="480"/></visual>
+  <default>
+    <joint damping="0.1" armature="0.01" limited="true"/>
+    <geom type="capsule" density="1010" friction="1.2 0.1 0.1" condim="3" contype="2" conaffinity="1" rgba="0.8 0.6 0.4 1"/>
+    <motor ctrlrange="-1 1" ctrllimited="true"/>
+    <default class="stone">
+      <geom contype="1" conaffinity="2" friction="1.0 0.1 0.1" density="0"/>
+    </default>
+  </default>
+  <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.6 0.75 0.9" rgb2="0.2 0.3 0.4" width="64" height="64"/>
+  </asset>
+  <worldbody>
+    <light name="sun" pos="0 0 6" dir="0 0 -1" directional="true"/>
+    <body name="chest" pos="0 0 1.32">
+      <camera name="track" mode="trackcom" pos="0 -3.2 0.3" xyaxes="1 0 0 0 0.2 1"/>
+      <freejoint name="root"/>
+      <geom name="torso" type="sphere" size="0.14"/>
+      <geom name="head" type="sphere" pos="0 0 0.20" size="0.10"/>
+
+      <body name="right_upper_arm" pos="0 -0.190 0.08">
+        <joint name="right_shoulder_x" axis="-1 0 0" range="-60 100"/>
+        <joint name="right_shoulder_z" axis="0 0 -1" range="-35 120"/>
+        <joint name="right_shoulder_y" axis="0 -1 0" range="-60 60"/>
+        <geom name="right_upper_arm" fromto="0 0 0 0 0 -0.25" size="0.035"/>
+        <body name="right_lower_arm" pos="0 0 -0.28">
+          <joint name="right_elbow" axis="0 -1 0" range="0 120"/>
+          <geom name="right_lower_arm" fromto="0 0 0 0 0 -0.25" size="0.035"/>
+          <geom name="right_hand" type="sphere" pos="0 0 -0.29" size="0.04"/>
+        </body>
+      </body>
+
+      <body name="left_upper_arm" pos="0 0.190 0.08">
+        <joint name="left_shoulder_x" axis="1 0 0" range="-60 100"/>
+        <joint name="left_shoulder_z" axis="0 0 1" range="-35 120"/>
+        <joint name="left_shoulder_y" axis="0 -1 0" range="-60 60"/>
+        <geom name="left_upper_arm" fromto="0 0 0 0 0 -0.25" size="0.035"/>
+        <body name="left_lower_arm" pos="0 0 -0.28">
+          <joint name="left_elbow" axis="0 -1 0" range="0 120"/>
+          <geom name="left_lower_arm" fromto="0 0 0 0 0 -0.25" size="0.035"/>
+          <geom name="left_hand" type="sphere" pos="0 0 -0.29" size="0.04"/>
+        </body>
+      </body>
+      <body name="waist" pos="0 0 -0.24">
+        <joint name="abdomen_z" axis="0 0 1" range="-35 35"/>
+        <joint name="abdomen_y" axis="0 1 0" range="-80 15"/>
+        <geom name="waist" type="sphere" size="0.09"/>
+        <body name="pelvis" pos="0 0 -0.18">
+          <joint name="abdomen_x" axis="1 0 0" range="-25 25"/>
+          <geom name="butt" type="sphere" size="0.11"/>
+
+        <body name="right_thigh" pos="0 -0.090 -0.05">
+          <joint name="right_hip_x" axis="1 0 0" range="-25 5"/>
+          <joint name="right_hip_z" axis="0 0 1" range="-40 35"/>
+          <joint name="right_hip_y" axis="0 1 0" range="-100 20"/>
+          <geom name="right_hip" type="sphere" size="0.08"/>
+          <geom name="right_thigh" fromto="0 0 -0.02 0 0 -0.32" size="0.065"/>
+          <body name="right_shin" pos="0 0 -0.34">
+            <joint name="right_knee" axis="0 -1 0" range="-150 0"/>
+            <geom name="right_shin" fromto="0 0 0 0 0 -0.34" size="0.055"/>
+            <body name="right_foot" pos="0 0 -0.39">
+              <joint name="right_ankle" axis="0 1 0" range="-20 40"/>
+              <geom name="right_foot_a" fromto="-0.04 0.025 -0.075 0.18 0.025 -0.075" size="0.045" friction="1.2"/>
+              <geom name="right_foot_b" fromto="-0.04 -0.025 -0.075 0.18 -0.025 -0.075" size="0.045" friction="1.2"/>
+            </body>
+          </body>
+        </body>
+
+        <body name="left_thigh" pos="0 0.090 -0.05">
+          <joint name="left_hip_x" axis="-1 0 0" range="-25 5"/>
+          <joint name="left_hip_z" axis="0 0 -1" range="-40 35"/>
+          <joint name="left_hip_y" axis="0 1 0" range="-100 20"/>
+          <geom name="left_hip" type="sphere" size="0.08"/>
+          <geom name="left_thigh" fromto="0 0 -0.02 0 0 -0.32" size="0.065"/>
+          <body name="left_shin" pos="0 0 -0.34">
+            <joint name="left_knee" axis="0 -1 0" range="-150 0"/>
+            <geom name="left_shin" fromto="0 0 0 0 0 -0.34" size="0.055"/>
+            <body name="left_foot" pos="0 0 -0.39">
+              <joint name="left_ankle" axis="0 1 0" range="-20 40"/>
+              <geom name="left_foot_a" fromto="-0.04 0.025 -0.075 0.18 0.025 -0.075" size="0.045" friction="1.2"/>
+              <geom name="left_foot_b" fromto="-0.04 -0.025 -0.075 0.18 -0.025 -0.075" size="0.045" friction="1.2"/>
+            </body>
+          </body>
+        </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <contact>
+    <pair geom1="left_thigh" geom2="right_thigh"/>
+    <pair geom1="left_thigh" geom2="right_shin"/>
+    <pair geom1="left_thigh" geom2="right_foot_a"/>
+    <pair geom1="left_thigh" geom2="right_foot_b"/>
+    <pair geom1="left_shin" geom2="right_thigh"/>
+    <pair geom1="left_shin" geom2="right_shin"/>
+    <pair geom1="left_shin" geom2="right_foot_a"/>
+    <pair geom1="left_shin" geom2="right_foot_b"/>
+    <pair geom1="left_foot_a" geom2="right_thigh"/>
+    <pair geom1="left_foot_a" geom2="right_shin"/>
+    <pair geom1="left_foot_a" geom2="right_foot_a"/>
+    <pair geom1="left_foot_a" geom2="right_foot_b"/>
+    <pair geom1="left_foot_b" geom2="right_thigh"/>
+    <pair geom1="left_foot_b" geom2="right_shin"/>
+    <pair geom1="left_foot_b" geom2="right_foot_a"/>
+    <pair geom1="left_foot_b" geom2="right_foot_b"/>
+  </contact>
+  <actuator>
+    <motor name="abdomen_z" joint="abdomen_z" gear="60"/>
+    <motor name="abdomen_y" joint="abdomen_y" gear="80"/>
+    <motor name="abdomen_x" joint="abdomen_x" gear="60"/>
+    <motor name="right_hip_x" joint="right_hip_x" gear="80"/>
+    <motor name="right_hip_z" joint="right_hip_z" gear="60"/>
+    <motor name="right_hip_y" joint="right_hip_y" gear="100"/>
+    <motor name="right_knee" joint="right_knee" gear="90"/>
+    <motor name="right_ankle" joint="right_ankle" gear="60"/>
+    <motor name="left_hip_x" joint="left_hip_x" gear="80"/>
+    <motor name="left_hip_z" joint="left_hip_z" gear="60"/>
+    <motor name="left_hip_y" joint="left_hip_y" gear="100"/>
+    <motor name="left_knee" joint="left_knee" gear="90"/>
+    <motor name="left_ankle" joint="left_ankle" gear="60"/>
+    <motor name="right_shoulder_x" joint="right_shoulder_x" gear="60"/>
+    <motor name="right_shoulder_z" joint="right_shoulder_z" gear="60"/>
+    <motor name="right_shoulder_y" joint="right_shoulder_y" gear="50"/>
+    <motor name="right_elbow" joint="right_elbow" gear="60"/>
+    <motor name="left_shoulder_x" joint="left_shoulder_x" gear="60"/>
+    <motor name="left_shoulder_z" joint="left_shoulder_z" gear="60"/>
+    <motor name="left_shoulder_y" joint="left_shoulder_y" gear="50"/>
+    <motor name="left_elbow" joint="left_elbow" gear="60"/>
+  </actuator>
+</mujoco>
