@@ -6,10 +6,10 @@ hold_capacity``, SLSQP from random restarts: the best pose found; ``--trailing D
 free foot D m behind the support sole and not above it, as just after it left the low stone). Then, for the big steps
 up (pitch +32 / +40 deg at r 0.65 / 0.8 m), how high the leading hip can be above the high
 stone while the trailing foot still touches the low one (``statics.climb_hip_height``), flat-
-footed (reach 0.85 m, hip joint to sole) and on the toes (ankle at +40 deg).
+footed (reach: hip joint to sole, 0.888 m; the v1 body 0.85) and on the toes (ankle at +40 deg).
 
-    python scripts/climb_statics.py --json results/humanoid/climb_statics.json
-    python scripts/climb_statics.py --trailing 0.2 --json results/humanoid/climb_statics_trailing.json
+    python scripts/climb_statics.py --body v1 --json results/humanoid/climb_statics.json
+    python scripts/climb_statics.py --body v1 --trailing 0.2 --json results/humanoid/climb_statics_trailing.json
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import json
 import mujoco
 import numpy as np
 
-from chunkrl.envs.humanoid_stones.env import XML
+from chunkrl.envs.humanoid_stones.env import BODIES, BODY_DEFAULT, body_xml
 from chunkrl.envs.humanoid_stones.statics import OneFootStatics, climb_hip_height
 
 
@@ -32,7 +32,8 @@ def toe_reach(st: OneFootStatics) -> float:
     d.qpos[m.jnt_qposadr[ankle]] = m.jnt_range[ankle, 1]
     mujoco.mj_kinematics(m, d)
     R, o = d.xmat[st.foot].reshape(3, 3), d.xpos[st.foot]
-    ends = [o + R @ np.array([x, 0.0, -0.075]) for x in (-0.04, 0.18)]
+    axis = st.sole_centre[2] + 0.045  # the sole capsules' axis in the foot frame (r 0.045)
+    ends = [o + R @ np.array([x, 0.0, axis]) for x in (-0.04, 0.18)]
     lowest = min(e[2] for e in ends) - 0.045
     return float(d.xpos[st.thigh][2] - lowest)
 
@@ -44,9 +45,10 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--trailing", type=float, default=None,
                     help="the free foot at least this far (m) behind the support sole and not above it")
+    ap.add_argument("--body", choices=list(BODIES), default=BODY_DEFAULT, help="the body (env.py BODIES)")
     ap.add_argument("--json", help="write the numbers here")
     args = ap.parse_args()
-    st = OneFootStatics(XML)
+    st = OneFootStatics(body_xml(args.body))
     rng = np.random.default_rng(args.seed)
     rows = []
     print(f"mass {st.mass:.2f} kg; one-foot hold, least peak torque ratio over {args.restarts} restarts")
@@ -63,7 +65,7 @@ def main() -> None:
         rows.append(row)
         print(f"  hip {h:.2f} m: peak {ratio:.3f}  {row.get('binding', 'no feasible pose found')}"
               f"  free foot {row.get('free_foot')}  leg gap {row.get('leg_gap')}")
-    reach_flat = 0.85
+    reach_flat = st.hip_height_flat()
     reach_toes = toe_reach(st)
     climbs = []
     for pitch in (32.0, 40.0):
@@ -73,14 +75,14 @@ def main() -> None:
                 climbs.append({"pitch_deg": pitch, "r": r, "dz": round(float(dz), 3), "foot_gap": gap,
                                "hip_flat": round(climb_hip_height(dz, gap, reach_flat), 3),
                                "hip_toes": round(climb_hip_height(dz, gap, reach_toes), 3)})
-    print(f"leading hip above the high stone as the trailing foot leaves (reach {reach_flat} m flat, "
+    print(f"leading hip above the high stone as the trailing foot leaves (reach {reach_flat:.3f} m flat, "
           f"{reach_toes:.3f} m on the toes):")
     for c in climbs:
         print(f"  pitch {c['pitch_deg']:+.0f} r {c['r']:.2f} (dz {c['dz']:.2f} m), feet {c['foot_gap']:.1f} m apart: "
               f"{c['hip_flat']:.2f} m flat, {c['hip_toes']:.2f} m on the toes")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"mass": st.mass, "restarts": args.restarts, "seed": args.seed, "trailing": args.trailing,
+            json.dump({"body": args.body, "mass": st.mass, "restarts": args.restarts, "seed": args.seed, "trailing": args.trailing,
                        "hold": rows,
                        "reach_flat": reach_flat, "reach_toes": reach_toes, "climbs": climbs}, f, indent=1)
 

@@ -19,7 +19,7 @@ def statics():
 def test_the_foot_carries_the_weight_and_the_t_pose_centre_of_pressure_is_the_body_midline(statics):
     load = statics.load(statics.pose(0.0, 0.0, np.zeros(21)))
     np.testing.assert_allclose(load.force, [0.0, 0.0, statics.mass * 9.81], atol=1e-6)
-    assert load.hip_height == pytest.approx(0.403 + 0.44 + 0.045)  # hip-knee, knee-ankle, ankle-sole (walker3d.xml)
+    assert load.hip_height == pytest.approx(0.403 + 0.44 + 0.045) == statics.hip_height_flat()  # walker3d.xml
     # Upright and symmetric, the weight acts on the midline, 0.11 m left of the right hip
     # (humanoid.xml), and a little ahead of the sole centre's x; not a pose one foot holds.
     assert load.cop[1] == pytest.approx(0.11, abs=1e-6)

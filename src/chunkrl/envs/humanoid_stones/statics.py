@@ -103,6 +103,11 @@ class OneFootStatics:
         self._jacp = np.zeros((3, m.nv))
         self._jacr = np.zeros((3, m.nv))
 
+    def hip_height_flat(self) -> float:
+        """The support hip joint's height above the sole with every hinge at 0, the foot flat (m):
+        the straight leg's reach (0.888 for the allsteps body, 0.85 for v1)."""
+        return self.load(self.pose(0.0, 0.0, np.zeros(len(self.hinge_qpos)))).hip_height
+
     def pose(self, roll: float, pitch: float, hinges: np.ndarray) -> np.ndarray:
         """qpos with the root at the origin, yaw 0, the given roll and pitch, and the hinge angles (rad)."""
         q = np.zeros(self.model.nq)
