@@ -48,12 +48,13 @@ points of our body. PyBullet reports a link's (and the base's) position as its c
 the feet's are the two sole capsules' centre (SENSOR_FEET_COM), and the base's, with head and
 torso imported as separate fixed links, is the centre of the shoulder spheres, 0.08 m above the
 chest's centre in the chest frame (belinghy/SteppingStone walker3d.xml; TALL_ROOT_OFFSET).
-"frames" (sessions 1-22): the chest's and the feet's body frames; our ankle frame is 0.075 m
-above the capsules' axis and the chest point 0.08 m lower, so the rule ended an episode
+"frames" (sessions 1-22): the chest's and the feet's body frames; on the v1 body (env.py BODIES) the
+ankle frame is 0.075 m above the capsules' axis and the chest point 0.08 m lower, so the rule ended an episode
 ~0.15 m of chest height sooner than ALLSTEPS's (0.152 m in the reset pose; 75-80 % of the level-5 falls of the
 209.6M and 219.2M checkpoints were this rule, 100 episodes each). The observation's height
 (obs[0]) keeps the frames' measure: a constant shift for a flat foot, and the trained
-policies read it so."""
+policies read it so. On the allsteps body (session 24) the ankle frame lies on the capsules' axis,
+so the two rules differ by the 0.08 m only."""
 TALL_BONUS, FALL_PENALTY = 2.0, -1.0
 ENERGY_VEL_COEF, ENERGY_ACT_COEF = 4.5, 0.225
 JOINT_LIMIT_FRACTION, JOINT_LIMIT_COST = 0.99, 0.1
