@@ -1,7 +1,7 @@
 <!-- ALLSTEPS's humanoid on floating stepping stones (facts: shared/reference/allsteps.md; the joints'
      and geoms' placement from ALLSTEPS's walker3d.xml, belinghy/SteppingStone, read in session 24).
-     21 actuated hinges, torque = gear x action with gear = the torque limit (N m; allsteps.md: the
-     file's own gear section is ignored by PyBullet, the limits live in ALLSTEPS's code).
+     21 actuated hinges, torque = gear x action with gear = the torque limit (N m, allsteps.md;
+     walker3d.xml marks its own gear section unsupported, the limits live in ALLSTEPS's robots.py).
      Body frames sit at their joints (walker3d.xml puts them elsewhere and offsets the joints), so
      the positions below are walker3d.xml's, moved: in the chest frame the abdomen_z/y joints are at
      z -0.175, abdomen_x at -0.30, the hips at (0, +-0.11, -0.38), the knees at -0.783, the ankles at
