@@ -36,7 +36,8 @@ from gymnasium import spaces
 
 from chunkrl.envs.humanoid_stones.physics import SENSOR_FEET_POS, SUBSTEPS, BatchPhysics, load_model
 from chunkrl.envs.humanoid_stones.stones import MAX_LEVEL
-from chunkrl.envs.humanoid_stones.task import CONTROL_HZ, DT, FALL_CAUSES, FALL_PENALTY, OBS_ROBOT, TERMS, StonesTask
+from chunkrl.envs.humanoid_stones.task import (CONTROL_HZ, DT, FALL_CAUSES, FALL_PENALTY, OBS_ROBOT, START_CLEARANCE, TERMS,
+                                               StonesTask)
 
 BODIES = {"allsteps": Path(__file__).with_name("humanoid.xml"), "v1": Path(__file__).with_name("humanoid_v1.xml")}
 """The bodies an env can be built with (``body=``): "allsteps", ALLSTEPS's walker3d.xml placement
@@ -58,9 +59,9 @@ def body_xml(body: str) -> Path:
 
 def drop_height(model: mujoco.MjModel) -> float:
     """The chest height above a stone's top at which the body, in its rest pose, has its soles
-    1 cm up, as a reset starts it (task.py ``reset_one``): the body's rest height + 0.01 m
-    (1.278 m for the allsteps body, 1.33 m for v1)."""
-    return float(model.body("chest").pos[2]) + 0.01
+    START_CLEARANCE up, as a reset starts it (task.py ``reset_one``): 1.278 m for the allsteps
+    body, 1.33 m for v1."""
+    return float(model.body("chest").pos[2]) + START_CLEARANCE
 
 
 def leading_foot(task: StonesTask, physics: BatchPhysics, i: int, stone: int) -> int:

@@ -10,7 +10,6 @@ import argparse
 
 from stable_baselines3 import PPO
 
-from chunkrl.envs.humanoid_stones.task import OBS_DIM_BEHIND
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
 
 
@@ -27,14 +26,11 @@ def add_rollout_args(p: argparse.ArgumentParser, json_help: str) -> None:
 def expert_batch(policy: str, level: int, envs: int, seed: int) -> tuple[PPO, HumanoidStonesVecEnv]:
     """The PPO expert at ``policy`` and ``envs`` batched humanoids at ``level`` observing what it
     observes (65 values: the stone behind the target too), with the body its run trained
-    (runtime/build.py ``policy_body``; no run config: the default body)."""
+    (runtime/build.py ``policy_env_kwargs``; no run config: the default body)."""
     from pathlib import Path
 
-    from chunkrl.runtime.build import policy_body
+    from chunkrl.runtime.build import policy_env_kwargs
 
     model = PPO.load(policy, device="cpu")
-    body = policy_body(Path(policy))
-    env = HumanoidStonesVecEnv(envs, seed=seed, curriculum_level=level,
-                               observe_behind=model.observation_space.shape[0] == OBS_DIM_BEHIND,
-                               **({} if body is None else {"body": body}))
+    env = HumanoidStonesVecEnv(envs, seed=seed, curriculum_level=level, **policy_env_kwargs("humanoid", Path(policy)))
     return model, env

@@ -61,6 +61,7 @@ JOINT_LIMIT_FRACTION, JOINT_LIMIT_COST = 0.99, 0.1
 PITCH_OK, ROLL_OK = (-0.2, 0.4), (-0.4, 0.4)
 FELL_MARGIN = 0.35  # m
 INIT_QPOS_NOISE, INIT_QVEL_NOISE = 0.05, 0.1
+START_CLEARANCE = 0.01  # m, the soles above stone 0's top at a reset (env.py drop_height)
 TERMS = ("progress", "energy", "step_bonus", "target_bonus", "speed", "tall", "posture", "joints")
 FALL_CAUSES = ("", "toppled", "off_stones", "stalled")
 """StonesTask.fall_cause codes (0: no fall): the rule that ended a row's episode at the last step."""
@@ -351,7 +352,7 @@ class StonesTask:
         q = data.qpos[self.qadr] + rng.uniform(-INIT_QPOS_NOISE, INIT_QPOS_NOISE, len(self.qadr))
         data.qpos[self.qadr] = np.clip(q, self.lo, self.hi)
         data.qvel[:] = rng.uniform(-INIT_QVEL_NOISE, INIT_QVEL_NOISE, self.model.nv)
-        data.qpos[2] += 0.01  # start just above stone 0
+        data.qpos[2] += START_CLEARANCE  # start just above stone 0
         mujoco.mj_forward(self.model, data)
         self.target[i], self.contact_run[i], self.bonus_paid[i], self.steps[i] = 1, 0, False, 0
         self.since_progress[i] = 0
