@@ -131,3 +131,24 @@ def test_cli_export_then_evaluate_through_onnx(pendulum_run, tmp_path, capsys):
     onnx, ref = (json.loads((tmp_path / n / "eval.json").read_text()) for n in ("onnx", "torch"))
     assert onnx["runtime"] == "onnx" and onnx["queries"] == ref["queries"]
     assert onnx["mean"] == pytest.approx(ref["mean"], rel=1e-4) and "normalized_mean" in onnx
+
+
+def test_a_humanoid_bundle_keeps_the_body_its_expert_trained(tmp_path):
+    """The manifest records the env settings (body, observation) the policy's run trained with, so the
+    bundle alone, copied away from its run, gets that env: the shipped expert trained the v1 body, not
+    the default."""
+    from chunkrl.envs.humanoid_stones.env import BODY_DEFAULT
+    from chunkrl.runtime.build import policy_body, policy_env_kwargs
+
+    expert_dir = shipped_expert_dir("humanoid")
+    assert policy_body(expert_dir) == "v1" != BODY_DEFAULT
+    expert = load_expert(expert_dir, make_env("humanoid", body="v1"))
+    policy = ChunkPolicy.bootstrapped(expert.actor, 3, expert.act_low, expert.act_high)
+    (tmp_path / "pol").mkdir()
+    policy.save(tmp_path / "pol" / "policy.safetensors")
+    (tmp_path / "pol" / "config.json").write_text(json.dumps({"expert": str(expert_dir)}))
+    assert main(["export", "--task", "humanoid", "--policy", str(tmp_path / "pol"), "--out", str(tmp_path / "b")]) == 0
+    bundle = tmp_path / "moved"
+    (tmp_path / "b").rename(bundle)  # no config.json beside it: only the manifest can tell
+    assert json.loads((bundle / "manifest.json").read_text())["env_kwargs"] == {"body": "v1"}
+    assert policy_body(bundle) == "v1" and policy_env_kwargs("humanoid", bundle) == {"body": "v1"}

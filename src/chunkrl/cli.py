@@ -307,12 +307,14 @@ def cmd_export(args) -> int:
     policy = Path(args.policy)
     if not is_chunk_policy_dir(policy):
         raise ChunkRLError(f"{policy} is not a chunk-policy directory (from chunkrl distill)")
-    env = make_env(args.task, env_id=args.env_id) if (args.task or args.env_id) else None
+    env_kwargs = _policy_env_kwargs(args)  # the humanoid's body and observation, kept in the manifest
+    env = make_env(args.task, env_id=args.env_id, **env_kwargs) if (args.task or args.env_id) else None
     try:
         expert = expert_path_for(args, policy)
     except ChunkRLError:
         expert = None  # no expert known: the bundle holds pi^H alone
-    m = export_bundle(Path(args.out), policy, expert, Path(args.value) if args.value else None, env)
+    m = export_bundle(Path(args.out), policy, expert, Path(args.value) if args.value else None, env,
+                      env_kwargs=env_kwargs)
     diffs = ", ".join(f"{k} {v:.1e}" for k, v in m["max_abs_diff_vs_torch"].items())
     print(f"exported {', '.join(m['files'])} (H = {m['H']}) -> {args.out}; max |onnx - torch|: {diffs}")
     return 0

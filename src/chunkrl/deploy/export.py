@@ -87,11 +87,14 @@ def _export(module: nn.Module, obs_dim: int, path: Path, probe: np.ndarray) -> f
 
 
 def export_bundle(out: Path, policy_dir: Path, expert_path: Path | None = None, value_dir: Path | None = None,
-                  env=None, probe_seed: int = 0) -> dict:
+                  env=None, probe_seed: int = 0, env_kwargs: dict | None = None) -> dict:
     """Write the bundle for the chunk policy in ``policy_dir`` (and its expert and V_c) to ``out``.
 
     ``env`` (optional) supplies probe observations from real resets and checks shapes;
-    otherwise the probe is Gaussian noise. Returns the manifest.
+    otherwise the probe is Gaussian noise. ``env_kwargs``: the task env's settings the policy
+    was trained under (the humanoid's body and observation, runtime/build.py
+    ``policy_env_kwargs``), recorded in the manifest so that a bundle copied away from its run
+    still gets the env it was trained on. Returns the manifest.
     """
     from chunkrl.policies.chunk_policy import ChunkPolicy
 
@@ -107,11 +110,12 @@ def export_bundle(out: Path, policy_dir: Path, expert_path: Path | None = None, 
         resets = [np.asarray(env.reset(seed=probe_seed + i)[0], np.float32) for i in range(32)]
         probe = np.concatenate([np.stack(resets), probe[:32]])
     with atomic_dir(out) as tmp:  # built aside, moved in whole (an empty ``out`` is replaced)
-        manifest = _write_bundle(tmp, policy, Path(policy_dir), probe, expert_path, value_dir, env)
+        manifest = _write_bundle(tmp, policy, Path(policy_dir), probe, expert_path, value_dir, env, env_kwargs or {})
     return manifest
 
 
-def _write_bundle(out: Path, policy, policy_dir: Path, probe: np.ndarray, expert_path, value_dir, env) -> dict:
+def _write_bundle(out: Path, policy, policy_dir: Path, probe: np.ndarray, expert_path, value_dir, env,
+                  env_kwargs: dict) -> dict:
     from chunkrl.experts.expert import load_expert
 
     files, diffs, sources = {}, {}, {"policy": str(policy_dir.resolve())}
@@ -153,7 +157,7 @@ def _write_bundle(out: Path, policy, policy_dir: Path, probe: np.ndarray, expert
         "format": FORMAT, "obs_dim": policy.obs_dim, "act_dim": policy.act_dim, "H": policy.H,
         "act_low": policy.act_low.tolist(), "act_high": policy.act_high.tolist(), "gamma": gamma,
         "files": files, "sha256": {k: _sha256(out / f) for k, f in files.items()},
-        "max_abs_diff_vs_torch": diffs, "probe_rows": int(len(probe)), "sources": sources,
+        "max_abs_diff_vs_torch": diffs, "probe_rows": int(len(probe)), "sources": sources, "env_kwargs": env_kwargs,
         "torch": torch.__version__, "written_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
     atomic_write_json(out / "manifest.json", manifest)

@@ -64,9 +64,11 @@ def policy_env_kwargs(task: str | None, policy: Path | None) -> dict:
 def policy_body(policy: Path) -> str | None:
     """The humanoid body a policy was trained on, from the config.json of its directory (or of the
     directory a model.zip lies in): a PPO expert run's ``body`` (a run configured before the
-    field: "v1", experts/ppo.py ``read_run_config``), or a chunk policy's expert's. None when no
-    config says (the env's default body is used)."""
+    field: "v1", experts/ppo.py ``read_run_config``), or a chunk policy's expert's; for an exported
+    bundle, the body its manifest records. None when nothing says (the env's default body is used)."""
     folder = policy if policy.is_dir() else policy.parent
+    if (folder / "manifest.json").is_file():
+        return json.loads((folder / "manifest.json").read_text()).get("env_kwargs", {}).get("body")
     path = folder / "config.json"
     if not path.is_file():
         return None
