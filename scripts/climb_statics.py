@@ -31,10 +31,12 @@ def toe_reach(st: OneFootStatics) -> float:
     ankle = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "right_ankle")
     d.qpos[m.jnt_qposadr[ankle]] = m.jnt_range[ankle, 1]
     mujoco.mj_kinematics(m, d)
-    R, o = d.xmat[st.foot].reshape(3, 3), d.xpos[st.foot]
-    axis = st.sole_centre[2] + 0.045  # the sole capsules' axis in the foot frame (r 0.045)
-    ends = [o + R @ np.array([x, 0.0, axis]) for x in (-0.04, 0.18)]
-    lowest = min(e[2] for e in ends) - 0.045
+    lowest = np.inf  # the lowest point of the foot's capsules, from the model's geoms (no literals)
+    for g in np.flatnonzero(m.geom_bodyid == st.foot):
+        if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_CAPSULE:
+            raise ValueError(f"foot geom {g} is not a capsule")
+        axis = d.geom_xmat[g].reshape(3, 3)[:, 2] * m.geom_size[g, 1]
+        lowest = min(lowest, min(d.geom_xpos[g][2] + s * axis[2] for s in (-1, 1)) - m.geom_size[g, 0])
     return float(d.xpos[st.thigh][2] - lowest)
 
 
