@@ -36,7 +36,7 @@ def readings(task, physics):
     chest_z_axis = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)
     base = root + T.TALL_ROOT_OFFSET * chest_z_axis
     com = s[:, SENSOR_FEET_COM].reshape(n, 2, 3)
-    return dict(qpos=physics.qpos, qvel=physics.qvel, root=root, feet=feet, touch=counts.any(axis=2),
+    return dict(qpos=physics.qpos, qvel=physics.qvel, root=root, feet=feet, com=com, touch=counts.any(axis=2),
                 ang=rpy(s[:, SENSOR_ROOT_QUAT]), height=root[:, 2] - feet[:, :, 2].min(axis=1),
                 tall_height=base[:, 2] - com[:, :, 2].min(axis=1),
                 scaled=2.0 * (physics.qpos[:, task.qadr] - task.lo) / (task.hi - task.lo) - 1.0,
@@ -76,7 +76,8 @@ def reward_reference(task, st, ph, actions):
     terms["energy"] = -(T.ENERGY_VEL_COEF * np.abs(actions * 0.1 * qdot).mean(axis=1)
                         + T.ENERGY_ACT_COEF * (actions ** 2).mean(axis=1))
     centre = st["top"][rows, tgt, :2]
-    fd = np.hypot(*(ph["feet"][:, :, :2] - centre[:, None, :]).transpose(2, 0, 1)).min(axis=1)
+    point = ph["com"] if task.step_point == "com" else ph["feet"]  # T.STEP_POINTS: 0.07 m apart
+    fd = np.hypot(*(point[:, :, :2] - centre[:, None, :]).transpose(2, 0, 1)).min(axis=1)
     pay = touch_target & ~st["bonus_paid"]
     terms["step_bonus"] = np.where(pay, T.STEP_BONUS * np.exp(-fd / T.STEP_BONUS_SCALE), 0.0)
     st["bonus_paid"] |= pay
@@ -111,12 +112,13 @@ def reward_reference(task, st, ph, actions):
     return np.stack([terms[k] for k in T.TERMS], axis=1), fell, truncated
 
 
-@pytest.mark.parametrize("level,behind,termination", [(1, False, "allsteps"), (5, False, "frames"),
-                                                     (5, True, "allsteps")])
-def test_compiled_task_maths_match_the_numpy_rules(level, behind, termination):
+@pytest.mark.parametrize("level,behind,termination,step_point", [(1, False, "allsteps", "com"),
+                                                                (5, False, "frames", "ankle"),
+                                                                (5, True, "allsteps", "com")])
+def test_compiled_task_maths_match_the_numpy_rules(level, behind, termination, step_point):
     n = 24
     venv = HumanoidStonesVecEnv(n, seed=3, curriculum_level=level, stall_steps=60, observe_behind=behind,
-                                termination=termination)
+                                termination=termination, step_point=step_point)
     assert venv.observation_space.shape == ((T.OBS_DIM_BEHIND if behind else T.OBS_DIM),)
     venv.task.cell_probs = np.full((GRID, GRID), 1.0 / GRID ** 2) if level == 5 else None
     task, physics = venv.task, venv.physics
@@ -214,6 +216,10 @@ def test_the_tall_rule_measures_on_allsteps_points_or_on_the_body_frames():
     assert np.all(np.abs(gap - 0.08) < 0.005), gap  # reset noise tilts the chest a little
     with pytest.raises(ValueError, match="termination"):
         T.StonesTask(venv.model, 1, 0, termination="pelvis")
+    with pytest.raises(ValueError, match="step_point"):
+        T.StonesTask(venv.model, 1, 0, step_point="toe")
+    with pytest.raises(ValueError, match="step_point"):
+        replace(preset("humanoid"), step_point="toe")
     with pytest.raises(ValueError, match="termination"):
         replace(preset("humanoid"), termination="pelvis")
 
@@ -232,6 +238,27 @@ def test_a_run_config_written_before_the_termination_field_reads_as_frames(tmp_p
         (tmp_path / name / "config.json").write_text(json.dumps({"kind": "ppo-expert", "config": config}))
         got = read_run_config(tmp_path / name)
         assert got.termination == rule and got.env_kwargs()["termination"] == rule
+
+
+def test_a_run_config_written_before_the_step_point_field_reads_as_ankle(tmp_path):
+    """Runs configured before session 25 paid the step bonus on the ankle frame; new ones on the
+    foot's centre of mass (ALLSTEPS's feet_xyz), and the run's env is built so."""
+    import json
+    from dataclasses import asdict, replace
+
+    from chunkrl.experts.ppo import make_vec, preset, read_run_config
+
+    cfg = asdict(preset("humanoid"))
+    assert cfg["step_point"] == "com"
+    old = {k: v for k, v in cfg.items() if k != "step_point"}
+    for name, config, point in (("old", old, "ankle"), ("new", cfg, "com")):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "config.json").write_text(json.dumps({"kind": "ppo-expert", "config": config}))
+        got = read_run_config(tmp_path / name)
+        assert got.step_point == point and got.env_kwargs()["step_point"] == point
+        venv = make_vec(replace(got, n_envs=1))
+        assert venv.venv.task.step_point == point
+        venv.close()
 
 
 def test_a_run_config_written_before_the_body_field_reads_as_v1_and_policies_get_their_runs_body(tmp_path):

@@ -48,7 +48,8 @@ def cmd_train_expert(args) -> int:
                        visited_min_target=args.visited_min_target,
                        curriculum_ceiling=args.curriculum_ceiling,
                        curriculum_threshold=args.curriculum_threshold, climb_mix=args.climb_mix,
-                       climb_reach=args.climb_reach, termination=args.termination, body=args.body)
+                       climb_reach=args.climb_reach, termination=args.termination, body=args.body,
+                       step_point=args.step_point)
     e = ref["expert"]
     print(f"expert {args.task}: mean {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "
           f"{e['episodes']} episodes; reference ({ref['reference_policy']}) {ref['reference']['mean']:.1f}; "
@@ -86,6 +87,7 @@ def cmd_evaluate(args) -> int:
     if args.task == "humanoid":
         extra["termination"] = env.unwrapped.task.termination
         extra["body"] = env.unwrapped.body
+        extra["step_point"] = env.unwrapped.task.step_point
     path = write_eval(Path(args.out), summary, extra)
     norm = f", normalised {summary['normalized_mean']:.3f} +- {summary['normalized_stderr']:.3f}" if "normalized_mean" in summary else ""
     print(f"{desc['policy']} [{desc['executor']}]: return {summary['mean']:.2f} +- {summary['stderr']:.2f} "
@@ -139,13 +141,18 @@ def _policy_env_kwargs(args) -> dict:
 
 def _level_kwargs(args) -> dict:
     """--level: the humanoid's curriculum level (default: the hardest, 5); --termination: how
-    its "tall" rule measures height (default "allsteps", task.py TERMINATIONS); --body: the body,
-    over the one the policy's run recorded (runtime/build.py ``policy_body``)."""
+    its "tall" rule measures height (default "allsteps", task.py TERMINATIONS); --step-point: the
+    foot point of the step bonus (default "com", task.py STEP_POINTS); --body: the body, over the
+    one the policy's run recorded (runtime/build.py ``policy_body``)."""
     kwargs = {}
     if getattr(args, "body", None) is not None:
         if args.task != "humanoid":
             raise ChunkRLError("--body picks the humanoid's body; other tasks have only one")
         kwargs["body"] = args.body
+    if getattr(args, "step_point", None) is not None:
+        if args.task != "humanoid":
+            raise ChunkRLError("--step-point is the humanoid's step bonus; other tasks have none")
+        kwargs["step_point"] = args.step_point
     if getattr(args, "termination", None) is not None:
         if args.task != "humanoid":
             raise ChunkRLError("--termination is the humanoid's fall rule; other tasks have none")
@@ -459,6 +466,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--body", choices=["allsteps", "v1"],
                    help="humanoid: the body (default allsteps, ALLSTEPS's walker3d.xml placement; v1: the body of "
                         "runs before session 24); on --resume, recorded as a change (the weights carry over)")
+    t.add_argument("--step-point", choices=["com", "ankle"],
+                   help="humanoid: the point of each foot the step bonus measures (default com, ALLSTEPS's foot "
+                        "centre of mass; ankle: the foot frame of runs before session 25); on --resume, recorded "
+                        "as a change")
     t.add_argument("--n-epochs", type=_positive_int, metavar="K",
                    help="PPO epochs per update (default: the task preset, 10); on --resume, recorded as a change")
     t.add_argument("--gamma", type=float, metavar="G",
@@ -511,6 +522,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--body", choices=["allsteps", "v1"],
                    help="humanoid: the body (default: the one the policy's run trained, else allsteps; v1: the "
                         "body of sessions 1-23)")
+    e.add_argument("--step-point", choices=["com", "ankle"],
+                   help="humanoid: the point of each foot the step bonus measures (default com, ALLSTEPS's; "
+                        "ankle: the foot frame of sessions 1-24)")
     e.add_argument("--expert", help="single-step expert for repeat/adaptive/variable (default: the policy's own)")
     e.add_argument("--value", help="chunked-value dir (from fit-value) for --executor adaptive|variable")
     e.add_argument("--rho", type=float, help="regret threshold ratio in (0, 1) (Algorithm 2)")

@@ -175,6 +175,9 @@ class PPOExpertConfig:
     body: str = "allsteps"
     """Humanoid: the body trained (envs/humanoid_stones/env.py BODIES). A config.json without the
     field was written before session 24 and trained the "v1" body (``read_run_config`` reads it so)."""
+    step_point: str = "com"
+    """Humanoid: the point of each foot the step bonus measures (task.py STEP_POINTS). A config.json
+    without the field was written before session 25 and trained on "ankle" (``read_run_config``)."""
 
     def __post_init__(self):
         if self.actor not in ("mlp", "allsteps"):
@@ -239,12 +242,18 @@ class PPOExpertConfig:
             raise ValueError(f"body must be one of {tuple(BODIES)}, got {self.body!r}")
         if self.task != "humanoid" and self.body != "allsteps":
             raise ValueError(f"body is a humanoid setting, not {self.task!r}'s")
+        from chunkrl.envs.humanoid_stones.task import STEP_POINTS
+
+        if self.step_point not in STEP_POINTS:
+            raise ValueError(f"step_point must be one of {STEP_POINTS}, got {self.step_point!r}")
+        if self.task != "humanoid" and self.step_point != "com":
+            raise ValueError(f"step_point is a humanoid setting, not {self.task!r}'s")
 
     def env_kwargs(self) -> dict:
         """The task env's settings this run trains and evaluates with (make_env's kwargs)."""
         if self.task != "humanoid":
             return {}
-        return {"termination": self.termination, "body": self.body,
+        return {"termination": self.termination, "body": self.body, "step_point": self.step_point,
                 **({"observe_behind": True} if self.observe_behind else {})}
 
     def sampling_config(self):
@@ -572,7 +581,7 @@ def make_vec(cfg: PPOExpertConfig, level: int = 0):
         return VecMonitor(HumanoidStonesVecEnv(cfg.n_envs, seed=cfg.seed, curriculum_level=level,
                                                stall_steps=cfg.stall_steps, observe_behind=cfg.observe_behind,
                                                visited=cfg.visited_config(), termination=cfg.termination,
-                                               body=cfg.body),
+                                               body=cfg.body, step_point=cfg.step_point),
                           info_keywords=("stones_reached",))
     from stable_baselines3.common.env_util import make_vec_env
 
@@ -620,6 +629,7 @@ def read_run_config(run: Path) -> PPOExpertConfig:
     if saved.get("task") == "humanoid":
         saved.setdefault("termination", "frames")  # what runs configured before the field trained on
         saved.setdefault("body", "v1")
+        saved.setdefault("step_point", "ankle")
     return PPOExpertConfig(**saved)
 
 
@@ -720,7 +730,8 @@ RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_lev
                     "adaptive_normalise", "adaptive_target", "adaptive_sharpness", "ent_coef", "mirror_coef",
                     "mirror_fraction", "n_epochs", "curriculum_floor", "gamma", "observe_behind", "learning_rate",
                     "lr_min", "action_std_reset", "visited_starts", "visited_min_target",
-                    "curriculum_ceiling", "curriculum_threshold", "climb_mix", "climb_reach", "termination", "body")
+                    "curriculum_ceiling", "curriculum_threshold", "climb_mix", "climb_reach", "termination", "body",
+                    "step_point")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 

@@ -20,7 +20,9 @@ Choices where the facts leave room (tested in tests/test_humanoid.py):
   PyBullet reports them; "frames": the body frames of sessions 1-22, task.py TERMINATIONS);
   a fall off the stones (root below the lower of the previous and target stones' tops + 0.35 m)
   also ends the episode with -1.
-* The step bonus uses the horizontal distance of the closest foot to the stone centre.
+* The step bonus uses the horizontal distance of the closest foot to the stone centre, measured
+  from the foot's centre of mass as ALLSTEPS's ``feet_xyz`` (``step_point`` "com", the default
+  since session 25; "ankle": the foot frame of sessions 1-24, task.py STEP_POINTS).
 * Resets perturb joint angles by U(-0.05, 0.05) rad and velocities by U(-0.1, 0.1).
 """
 
@@ -125,7 +127,7 @@ class HumanoidStonesEnv(gym.Env):
 
     def __init__(self, curriculum_level: int = MAX_LEVEL, render_mode: str | None = None,
                  model: mujoco.MjModel | None = None, observe_behind: bool = False, termination: str = "allsteps",
-                 body: str = BODY_DEFAULT):
+                 body: str = BODY_DEFAULT, step_point: str = "com"):
         xml = body_xml(body)  # checked even when ``model`` is given
         self.body = body
         self.model = model if model is not None else load_model(xml)
@@ -133,7 +135,8 @@ class HumanoidStonesEnv(gym.Env):
         """The simulation after the last step (stepped by ``physics``; edits before a step are used)."""
         self.physics = BatchPhysics(self.model, 1, threads=1)
         self.render_mode = render_mode
-        self.task = StonesTask(self.model, 1, curriculum_level, observe_behind=observe_behind, termination=termination)
+        self.task = StonesTask(self.model, 1, curriculum_level, observe_behind=observe_behind, termination=termination,
+                               step_point=step_point)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(self.model.nu,), dtype=np.float32)
         high = np.full(self.task.obs_dim, np.inf, np.float32)
         high[:OBS_ROBOT] = 5.0

@@ -55,6 +55,13 @@ ankle frame is 0.075 m above the capsules' axis and the chest point 0.08 m lower
 (obs[0]) keeps the frames' measure: a constant shift for a flat foot, and the trained
 policies read it so. On the allsteps body (session 24) the ankle frame lies on the capsules' axis,
 so the two rules differ by the 0.08 m only."""
+STEP_POINTS = ("com", "ankle")
+"""Which point of each foot the step bonus measures to the stone's centre (``StonesTask(step_point=...)``).
+
+"com" (from session 25): ALLSTEPS's ``feet_xyz``, the foot's centre of mass (SENSOR_FEET_COM; PyBullet
+reports a link's position as its centre of mass), 0.07 m ahead of the ankle on both bodies.
+"ankle" (sessions 1-24): the foot body's frame, the ankle joint, so the bonus peaked with the heel
+0.07 m further forward on the stone than ALLSTEPS's; kept for the runs that trained on it."""
 TALL_BONUS, FALL_PENALTY = 2.0, -1.0
 ENERGY_VEL_COEF, ENERGY_ACT_COEF = 4.5, 0.225
 JOINT_LIMIT_FRACTION, JOINT_LIMIT_COST = 0.99, 0.1
@@ -156,7 +163,7 @@ def _observe(rows, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, tilt,
 @njit(cache=True)
 def _reward(actions, act_dof, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, cell, target, contact_run,
             bonus_paid, prev_dist, since_progress, steps, stall_steps, cell_reached, cell_failed,
-            reward, terms, cause, truncated, allsteps_tall):
+            reward, terms, cause, truncated, allsteps_tall, step_com):
     """Every row's reward terms (allsteps.md "Reward and termination", TERMS order) into ``terms``
     and their sum into ``reward``; advances the targets and counts arrivals and falls per cell.
     ``cause``: the FALL_CAUSES code of the rule that ended the row's episode, 0 if none."""
@@ -179,10 +186,10 @@ def _reward(actions, act_dof, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots,
             work += abs(actions[i, u] * 0.1 * state[i, qv0 + act_dof[u]])
             effort += actions[i, u] ** 2
         energy = -(ENERGY_VEL_COEF * work / nu + ENERGY_ACT_COEF * effort / nu)
-        # step bonus once, on first contact with the target stone
+        # step bonus once, on first contact with the target stone, by the nearer foot (STEP_POINTS)
         cx, cy = top[i, k, 0], top[i, k, 1]
-        fd = min(math.hypot(sens[i, _RIGHT] - cx, sens[i, _RIGHT + 1] - cy),
-                 math.hypot(sens[i, _LEFT] - cx, sens[i, _LEFT + 1] - cy))
+        r, l = (_COM, _COM + 3) if step_com else (_RIGHT, _LEFT)
+        fd = min(math.hypot(sens[i, r] - cx, sens[i, r + 1] - cy), math.hypot(sens[i, l] - cx, sens[i, l + 1] - cy))
         step_bonus = 0.0
         if on_target and not bonus_paid[i]:
             step_bonus = STEP_BONUS * math.exp(-fd / STEP_BONUS_SCALE)
@@ -259,13 +266,17 @@ class StonesTask:
     """Task state of N humanoids (layouts, target stone, counters) and the obs/reward maths."""
 
     def __init__(self, model: mujoco.MjModel, n: int, level: int, stall_steps: int | None = None,
-                 observe_behind: bool = False, termination: str = "allsteps"):
+                 observe_behind: bool = False, termination: str = "allsteps", step_point: str = "com"):
         if termination not in TERMINATIONS:
             raise ValueError(f"termination must be one of {TERMINATIONS}, got {termination!r}")
+        if step_point not in STEP_POINTS:
+            raise ValueError(f"step_point must be one of {STEP_POINTS}, got {step_point!r}")
         m = self.model = model
         self.n = n
         self.termination = termination
         """How the "tall" rule measures height (TERMINATIONS)."""
+        self.step_point = step_point
+        """The point of each foot the step bonus measures (STEP_POINTS)."""
         self.observe_behind = bool(observe_behind)
         self.obs_dim = OBS_DIM_BEHIND if self.observe_behind else OBS_DIM
         """60 values (the paper version) or, observing the stone behind, 65 (OBS_DIM_BEHIND)."""
@@ -392,7 +403,7 @@ class StonesTask:
         _reward(np.ascontiguousarray(actions, np.float64), self.act_dof, *self._kernel_args(physics), self.top,
                 self.cell, self.target, self.contact_run, self.bonus_paid, self.prev_dist, self.since_progress, self.steps,
                 stall, self.cell_reached, self.cell_failed, reward, terms, self.fall_cause, truncated,
-                self.termination == "allsteps")
+                self.termination == "allsteps", self.step_point == "com")
         return reward, terms, self.fall_cause > 0, truncated
 
     # ---- snapshot of one row -----------------------------------------------------------------

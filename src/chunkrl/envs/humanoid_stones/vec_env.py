@@ -29,14 +29,15 @@ class HumanoidStonesVecEnv(VecEnv):
     def __init__(self, num_envs: int, seed: int = 0, curriculum_level: int = 0, threads: int = 2,
                  stall_steps: int | None = None, n_slots: int = N_SLOTS, observe_behind: bool = False,
                  visited: VisitedStartsConfig | None = None, termination: str = "allsteps",
-                 body: str = BODY_DEFAULT):
+                 body: str = BODY_DEFAULT, step_point: str = "com"):
         if num_envs < 1 or threads < 1:
             raise ValueError("num_envs and threads must be >= 1")
         self.body = body
         self.model = load_model(body_xml(body), n_slots)  # n_slots: stone bodies (stones.py, "Stone slots")
         self.physics = BatchPhysics(self.model, num_envs, threads)
         self._scratch = mujoco.MjData(self.model)  # resets are built here, then loaded into a row
-        self.task = StonesTask(self.model, num_envs, curriculum_level, stall_steps, observe_behind, termination)
+        self.task = StonesTask(self.model, num_envs, curriculum_level, stall_steps, observe_behind, termination,
+                               step_point)
         spaces = HumanoidStonesEnv(model=self.model, observe_behind=observe_behind, body=body)
         super().__init__(num_envs, spaces.observation_space, spaces.action_space)
         self._actions = np.zeros((num_envs, self.model.nu))
