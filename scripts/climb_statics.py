@@ -62,11 +62,11 @@ def main() -> None:
             row["binding"] = {st.actuator_names[k]: round(float(load.ratio[k]), 3) for k in top}
             row["cop"] = [round(float(c), 4) for c in load.cop]
             row["free_foot"] = [round(float(c), 3) for c in load.free_foot]
-            row["leg_gap"] = round(load.leg_gap, 4)
+            row["self_gap"] = round(load.self_gap, 4)
             row["qpos"] = [round(float(c), 5) for c in qpos]
         rows.append(row)
         print(f"  hip {h:.2f} m: peak {ratio:.3f}  {row.get('binding', 'no feasible pose found')}"
-              f"  free foot {row.get('free_foot')}  leg gap {row.get('leg_gap')}")
+              f"  free foot {row.get('free_foot')}  self gap {row.get('self_gap')}")
     reach_flat = st.hip_height_flat()
     reach_toes = toe_reach(st)
     climbs = []

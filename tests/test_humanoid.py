@@ -49,6 +49,59 @@ WALKER3D_JOINTS = {"abdomen_z": (0, 0, -0.175), "abdomen_x": (0, 0, -0.30), "rig
                    "right_elbow": (0, -0.51, 0.08), "left_elbow": (0, 0.51, 0.08)}
 
 
+# PyBullet's self-collision on walker3d.xml (URDF_USE_SELF_COLLISION_EXCLUDE_ALL_PARENTS): its links are
+# our bodies, but the chest's head and torso geoms are links of their own fixed to the chest; Bullet's
+# (group, mask) come from contype/conaffinity, 3/3 unless listed.
+WALKER3D_OWN_LINKS = ("head", "torso")
+WALKER3D_MASKS = {"torso": (1, 1), "waist": (2, 2), "butt": (1, 1)}
+
+
+def test_allsteps_self_contacts_are_pybullets_non_ancestor_pairs():
+    """Every pair of the allsteps body's links neither of which is the other's ancestor, the masks
+    allowing, and no other, is a contact pair (the head and torso, both fixed to the chest, left
+    out); an arm hung into its own thigh touches it; no self-contact in a reset pose. v1 keeps its 16
+    leg-leg pairs."""
+    import itertools
+
+    e = HumanoidStonesEnv(body="allsteps")
+    m = e.model
+    body = [g for g in range(m.ngeom) if not m.geom(g).name.startswith("stone")]
+    link = {g: m.geom(g).name if m.geom(g).name in WALKER3D_OWN_LINKS else m.body(int(m.geom_bodyid[g])).name
+            for g in body}
+    parent = {m.body(b).name: m.body(int(m.body_parentid[b])).name for b in range(1, m.nbody)}
+    parent.update({name: "chest" for name in WALKER3D_OWN_LINKS})
+
+    def ancestors(name):
+        out = set()
+        while name in parent:
+            name = parent[name]
+            out.add(name)
+        return out
+
+    want = set()
+    for a, b in itertools.combinations(body, 2):
+        la, lb = link[a], link[b]
+        (ga, ma), (gb, mb) = (WALKER3D_MASKS.get(m.geom(g).name, (3, 3)) for g in (a, b))
+        if la != lb and la not in ancestors(lb) and lb not in ancestors(la) and ga & mb and gb & ma:
+            want.add(frozenset((a, b)))
+    want.discard(frozenset((m.geom("head").id, m.geom("torso").id)))
+    got = {frozenset((int(m.pair_geom1[k]), int(m.pair_geom2[k]))) for k in range(m.npair)}
+    assert got == want and len(got) == 141
+    assert frozenset((m.geom("torso").id, m.geom("waist").id)) not in got  # overlapping; masked off
+    d = mujoco.MjData(m)
+    d.qpos[2] = 5.0  # in the air: only self-contacts
+    for j, deg in (("right_shoulder_x", 90), ("right_hip_x", -25)):  # the arm down, the leg out under it
+        d.qpos[m.jnt_qposadr[m.joint(j).id]] = math.radians(deg)
+    mujoco.mj_forward(m, d)
+    touching = {(m.geom(c.geom1).name, m.geom(c.geom2).name) for c in d.contact[:d.ncon]}
+    assert ("right_hand", "right_thigh") in touching
+    for seed in range(10):
+        e.reset(seed=seed)
+        mujoco.mj_forward(m, e.data)
+        assert all(m.geom(c.geom2).name.startswith("stone") for c in e.data.contact[:e.data.ncon])
+    assert HumanoidStonesEnv(body="v1").model.npair == 16
+
+
 @pytest.mark.parametrize("body", ["allsteps", "v1"])
 def test_bodies_joint_placement_mass_and_rest_height(body):
     """The allsteps body puts every joint where walker3d.xml does and weighs 60.0 kg (allsteps.md:

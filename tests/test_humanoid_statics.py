@@ -35,7 +35,7 @@ def test_the_pose_found_meets_its_constraints(held):
     ratio, load, _ = held
     assert ratio <= 1.0 and load.peak == ratio
     assert abs(load.hip_height - 0.6) < 1e-4 and np.abs(load.foot_tilt).max() < 1e-4
-    assert load.cop_inside(1e-4) and load.leg_gap >= -1e-4
+    assert load.cop_inside(1e-4) and load.self_gap >= -1e-4
 
 
 def test_the_torques_and_the_foot_wrench_give_zero_acceleration(statics, held):

@@ -10,9 +10,9 @@
      at (0, +-0.15, 0.08) on the chest; the head at +0.25. The chest starts at 1.268 so the soles touch
      z = 0 (walker3d.xml's 1.32 puts them 0.052 m up). Height 1.618 m; density 1000 as in
      allsteps.md: 60.0 kg.
-     Body geoms (contype 2, conaffinity 1) collide with stones (contype 1, conaffinity 2) but not
-     with each other, except the explicit left/right leg pairs below (PyBullet skipped all
-     ancestor pairs; skipping all self-contacts but leg-leg is our simplification).
+     Body geoms (contype 2, conaffinity 1) collide with stones (contype 1, conaffinity 2); with
+     each other only through the explicit pairs below, PyBullet's self-collision set (sessions
+     1-24 had the leg-leg pairs alone; humanoid_v1.xml still has).
      walker3d.xml's hip-knee tendons are not modelled: PyBullet's importer ignores tendons.
      The stones (mocap boxes of class "stone") are appended by physics.load_model, which
      chooses how many stone slots the model has.
@@ -113,22 +113,153 @@
     </body>
   </worldbody>
   <contact>
-    <pair geom1="left_thigh" geom2="right_thigh"/>
-    <pair geom1="left_thigh" geom2="right_shin"/>
-    <pair geom1="left_thigh" geom2="right_foot_a"/>
-    <pair geom1="left_thigh" geom2="right_foot_b"/>
-    <pair geom1="left_shin" geom2="right_thigh"/>
-    <pair geom1="left_shin" geom2="right_shin"/>
-    <pair geom1="left_shin" geom2="right_foot_a"/>
-    <pair geom1="left_shin" geom2="right_foot_b"/>
-    <pair geom1="left_foot_a" geom2="right_thigh"/>
-    <pair geom1="left_foot_a" geom2="right_shin"/>
-    <pair geom1="left_foot_a" geom2="right_foot_a"/>
-    <pair geom1="left_foot_a" geom2="right_foot_b"/>
-    <pair geom1="left_foot_b" geom2="right_thigh"/>
-    <pair geom1="left_foot_b" geom2="right_shin"/>
-    <pair geom1="left_foot_b" geom2="right_foot_a"/>
-    <pair geom1="left_foot_b" geom2="right_foot_b"/>
+    <!-- Self-contacts as PyBullet had them (URDF_USE_SELF_COLLISION_EXCLUDE_ALL_PARENTS on
+         walker3d.xml, session 25): every pair of links neither of which is the other's ancestor,
+         where walker3d.xml's head and torso are links of their own fixed to the chest (so they
+         meet the arms, the waist, the pelvis and the legs) and its contype/conaffinity (torso and
+         butt 1/1, waist 2/2, the rest 3/3, used as Bullet's group/mask) keep the torso off the
+         waist it overlaps. 141 pairs; tests/test_humanoid.py checks them against that rule. -->
+    <pair geom1="torso" geom2="right_upper_arm"/>
+    <pair geom1="torso" geom2="right_lower_arm"/>
+    <pair geom1="torso" geom2="right_hand"/>
+    <pair geom1="torso" geom2="left_upper_arm"/>
+    <pair geom1="torso" geom2="left_lower_arm"/>
+    <pair geom1="torso" geom2="left_hand"/>
+    <pair geom1="torso" geom2="butt"/>
+    <pair geom1="torso" geom2="right_hip"/>
+    <pair geom1="torso" geom2="right_thigh"/>
+    <pair geom1="torso" geom2="right_shin"/>
+    <pair geom1="torso" geom2="right_foot_a"/>
+    <pair geom1="torso" geom2="right_foot_b"/>
+    <pair geom1="torso" geom2="left_hip"/>
+    <pair geom1="torso" geom2="left_thigh"/>
+    <pair geom1="torso" geom2="left_shin"/>
+    <pair geom1="torso" geom2="left_foot_a"/>
+    <pair geom1="torso" geom2="left_foot_b"/>
+    <pair geom1="head" geom2="right_upper_arm"/>
+    <pair geom1="head" geom2="right_lower_arm"/>
+    <pair geom1="head" geom2="right_hand"/>
+    <pair geom1="head" geom2="left_upper_arm"/>
+    <pair geom1="head" geom2="left_lower_arm"/>
+    <pair geom1="head" geom2="left_hand"/>
+    <pair geom1="head" geom2="waist"/>
+    <pair geom1="head" geom2="butt"/>
+    <pair geom1="head" geom2="right_hip"/>
+    <pair geom1="head" geom2="right_thigh"/>
+    <pair geom1="head" geom2="right_shin"/>
+    <pair geom1="head" geom2="right_foot_a"/>
+    <pair geom1="head" geom2="right_foot_b"/>
+    <pair geom1="head" geom2="left_hip"/>
+    <pair geom1="head" geom2="left_thigh"/>
+    <pair geom1="head" geom2="left_shin"/>
+    <pair geom1="head" geom2="left_foot_a"/>
+    <pair geom1="head" geom2="left_foot_b"/>
+    <pair geom1="right_upper_arm" geom2="left_upper_arm"/>
+    <pair geom1="right_upper_arm" geom2="left_lower_arm"/>
+    <pair geom1="right_upper_arm" geom2="left_hand"/>
+    <pair geom1="right_upper_arm" geom2="waist"/>
+    <pair geom1="right_upper_arm" geom2="butt"/>
+    <pair geom1="right_upper_arm" geom2="right_hip"/>
+    <pair geom1="right_upper_arm" geom2="right_thigh"/>
+    <pair geom1="right_upper_arm" geom2="right_shin"/>
+    <pair geom1="right_upper_arm" geom2="right_foot_a"/>
+    <pair geom1="right_upper_arm" geom2="right_foot_b"/>
+    <pair geom1="right_upper_arm" geom2="left_hip"/>
+    <pair geom1="right_upper_arm" geom2="left_thigh"/>
+    <pair geom1="right_upper_arm" geom2="left_shin"/>
+    <pair geom1="right_upper_arm" geom2="left_foot_a"/>
+    <pair geom1="right_upper_arm" geom2="left_foot_b"/>
+    <pair geom1="right_lower_arm" geom2="left_upper_arm"/>
+    <pair geom1="right_lower_arm" geom2="left_lower_arm"/>
+    <pair geom1="right_lower_arm" geom2="left_hand"/>
+    <pair geom1="right_lower_arm" geom2="waist"/>
+    <pair geom1="right_lower_arm" geom2="butt"/>
+    <pair geom1="right_lower_arm" geom2="right_hip"/>
+    <pair geom1="right_lower_arm" geom2="right_thigh"/>
+    <pair geom1="right_lower_arm" geom2="right_shin"/>
+    <pair geom1="right_lower_arm" geom2="right_foot_a"/>
+    <pair geom1="right_lower_arm" geom2="right_foot_b"/>
+    <pair geom1="right_lower_arm" geom2="left_hip"/>
+    <pair geom1="right_lower_arm" geom2="left_thigh"/>
+    <pair geom1="right_lower_arm" geom2="left_shin"/>
+    <pair geom1="right_lower_arm" geom2="left_foot_a"/>
+    <pair geom1="right_lower_arm" geom2="left_foot_b"/>
+    <pair geom1="right_hand" geom2="left_upper_arm"/>
+    <pair geom1="right_hand" geom2="left_lower_arm"/>
+    <pair geom1="right_hand" geom2="left_hand"/>
+    <pair geom1="right_hand" geom2="waist"/>
+    <pair geom1="right_hand" geom2="butt"/>
+    <pair geom1="right_hand" geom2="right_hip"/>
+    <pair geom1="right_hand" geom2="right_thigh"/>
+    <pair geom1="right_hand" geom2="right_shin"/>
+    <pair geom1="right_hand" geom2="right_foot_a"/>
+    <pair geom1="right_hand" geom2="right_foot_b"/>
+    <pair geom1="right_hand" geom2="left_hip"/>
+    <pair geom1="right_hand" geom2="left_thigh"/>
+    <pair geom1="right_hand" geom2="left_shin"/>
+    <pair geom1="right_hand" geom2="left_foot_a"/>
+    <pair geom1="right_hand" geom2="left_foot_b"/>
+    <pair geom1="left_upper_arm" geom2="waist"/>
+    <pair geom1="left_upper_arm" geom2="butt"/>
+    <pair geom1="left_upper_arm" geom2="right_hip"/>
+    <pair geom1="left_upper_arm" geom2="right_thigh"/>
+    <pair geom1="left_upper_arm" geom2="right_shin"/>
+    <pair geom1="left_upper_arm" geom2="right_foot_a"/>
+    <pair geom1="left_upper_arm" geom2="right_foot_b"/>
+    <pair geom1="left_upper_arm" geom2="left_hip"/>
+    <pair geom1="left_upper_arm" geom2="left_thigh"/>
+    <pair geom1="left_upper_arm" geom2="left_shin"/>
+    <pair geom1="left_upper_arm" geom2="left_foot_a"/>
+    <pair geom1="left_upper_arm" geom2="left_foot_b"/>
+    <pair geom1="left_lower_arm" geom2="waist"/>
+    <pair geom1="left_lower_arm" geom2="butt"/>
+    <pair geom1="left_lower_arm" geom2="right_hip"/>
+    <pair geom1="left_lower_arm" geom2="right_thigh"/>
+    <pair geom1="left_lower_arm" geom2="right_shin"/>
+    <pair geom1="left_lower_arm" geom2="right_foot_a"/>
+    <pair geom1="left_lower_arm" geom2="right_foot_b"/>
+    <pair geom1="left_lower_arm" geom2="left_hip"/>
+    <pair geom1="left_lower_arm" geom2="left_thigh"/>
+    <pair geom1="left_lower_arm" geom2="left_shin"/>
+    <pair geom1="left_lower_arm" geom2="left_foot_a"/>
+    <pair geom1="left_lower_arm" geom2="left_foot_b"/>
+    <pair geom1="left_hand" geom2="waist"/>
+    <pair geom1="left_hand" geom2="butt"/>
+    <pair geom1="left_hand" geom2="right_hip"/>
+    <pair geom1="left_hand" geom2="right_thigh"/>
+    <pair geom1="left_hand" geom2="right_shin"/>
+    <pair geom1="left_hand" geom2="right_foot_a"/>
+    <pair geom1="left_hand" geom2="right_foot_b"/>
+    <pair geom1="left_hand" geom2="left_hip"/>
+    <pair geom1="left_hand" geom2="left_thigh"/>
+    <pair geom1="left_hand" geom2="left_shin"/>
+    <pair geom1="left_hand" geom2="left_foot_a"/>
+    <pair geom1="left_hand" geom2="left_foot_b"/>
+    <pair geom1="right_hip" geom2="left_hip"/>
+    <pair geom1="right_hip" geom2="left_thigh"/>
+    <pair geom1="right_hip" geom2="left_shin"/>
+    <pair geom1="right_hip" geom2="left_foot_a"/>
+    <pair geom1="right_hip" geom2="left_foot_b"/>
+    <pair geom1="right_thigh" geom2="left_hip"/>
+    <pair geom1="right_thigh" geom2="left_thigh"/>
+    <pair geom1="right_thigh" geom2="left_shin"/>
+    <pair geom1="right_thigh" geom2="left_foot_a"/>
+    <pair geom1="right_thigh" geom2="left_foot_b"/>
+    <pair geom1="right_shin" geom2="left_hip"/>
+    <pair geom1="right_shin" geom2="left_thigh"/>
+    <pair geom1="right_shin" geom2="left_shin"/>
+    <pair geom1="right_shin" geom2="left_foot_a"/>
+    <pair geom1="right_shin" geom2="left_foot_b"/>
+    <pair geom1="right_foot_a" geom2="left_hip"/>
+    <pair geom1="right_foot_a" geom2="left_thigh"/>
+    <pair geom1="right_foot_a" geom2="left_shin"/>
+    <pair geom1="right_foot_a" geom2="left_foot_a"/>
+    <pair geom1="right_foot_a" geom2="left_foot_b"/>
+    <pair geom1="right_foot_b" geom2="left_hip"/>
+    <pair geom1="right_foot_b" geom2="left_thigh"/>
+    <pair geom1="right_foot_b" geom2="left_shin"/>
+    <pair geom1="right_foot_b" geom2="left_foot_a"/>
+    <pair geom1="right_foot_b" geom2="left_foot_b"/>
   </contact>
   <actuator>
     <motor name="abdomen_z" joint="abdomen_z" gear="60"/>

@@ -19,8 +19,9 @@ is feasible if its centre of pressure lies within the sole (the two foot capsule
 with the support foot flat and its hip joint at a given height above the sole for the least
 peak torque ratio max_i |tau_i| / limit_i (SLSQP on the epigraph form, random restarts). SLSQP
 finds local optima: a ratio found <= 1 shows a pose that holds, and the least over all poses may
-be lower still. The legs must not overlap (the simulator's leg-leg contact pairs, distances by
-``mj_geomDistance``); other body parts may, as they may in the simulator (humanoid.xml).
+be lower still. The body must not overlap itself where the simulator would push it apart (its
+self-contact pairs, distances by ``mj_geomDistance``: on the allsteps body PyBullet's set, on v1
+the legs alone); other geoms may, as they may in the simulator (humanoid.xml).
 """
 
 from __future__ import annotations
@@ -62,7 +63,7 @@ class StaticLoad:
     hip_height: float       # m, the support hip joint above the sole
     foot_tilt: np.ndarray   # (2,) the foot z axis' world x and y components (0 when the foot is flat)
     free_foot: np.ndarray   # (3,) m, the free foot's sole centre in the support foot's frame, from its sole centre
-    leg_gap: float          # m, the least distance between the legs' geoms (the simulator's leg-leg pairs); < 0: overlap
+    self_gap: float         # m, the least distance over the simulator's self-contact pairs; < 0: overlap
 
     @property
     def peak(self) -> float:
@@ -97,8 +98,8 @@ class OneFootStatics:
         self.gear = m.actuator_gear[:, 0].copy()
         self.actuator_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, a) for a in range(m.nu)]
         self.mass = float(m.body_subtreemass[0])
-        # The leg-leg contact pairs of humanoid.xml: a pose must not overlap them (the simulator would push apart).
-        self.leg_pairs = list(zip(m.pair_geom1.tolist(), m.pair_geom2.tolist()))
+        # The body's self-contact pairs (humanoid.xml): a pose must not overlap them (the simulator would push apart).
+        self.self_pairs = list(zip(m.pair_geom1.tolist(), m.pair_geom2.tolist()))
         self._fromto = np.zeros(6)
         self._jacp = np.zeros((3, m.nv))
         self._jacr = np.zeros((3, m.nv))
@@ -135,10 +136,10 @@ class OneFootStatics:
         cop = (R.T @ offset_world)[:2] + self.sole_centre[:2]
         hip = d.xpos[self.thigh][2] - p[2]
         free = d.xpos[self.free_foot] + d.xmat[self.free_foot].reshape(3, 3) @ self.sole_centre
-        gap = min(mujoco.mj_geomDistance(m, d, g1, g2, 1.0, self._fromto) for g1, g2 in self.leg_pairs)
+        gap = min(mujoco.mj_geomDistance(m, d, g1, g2, 1.0, self._fromto) for g1, g2 in self.self_pairs)
         return StaticLoad(torque=torque, ratio=torque / self.gear, force=F.copy(), moment=M.copy(), cop=cop,
                           hip_height=float(hip), foot_tilt=R[:2, 2].copy(), free_foot=R.T @ (free - p),
-                          leg_gap=float(gap))
+                          self_gap=float(gap))
 
     def hold_capacity(self, hip_height: float, restarts: int = 8, rng: np.random.Generator | None = None,
                       maxiter: int = 300, trailing: float | None = None
@@ -173,7 +174,7 @@ class OneFootStatics:
             {"type": "ineq", "fun": lambda x: np.concatenate([x[-1] - at(x).ratio, x[-1] + at(x).ratio])},
             {"type": "ineq", "fun": lambda x: np.array([at(x).cop[0] - SOLE_X[0], SOLE_X[1] - at(x).cop[0],
                                                         at(x).cop[1] - SOLE_Y[0], SOLE_Y[1] - at(x).cop[1],
-                                                        at(x).force[2], at(x).leg_gap])},
+                                                        at(x).force[2], at(x).self_gap])},
         ]
         if trailing is not None:
             constraints.append({"type": "ineq", "fun": lambda x: np.array([-trailing - at(x).free_foot[0],
@@ -186,7 +187,7 @@ class OneFootStatics:
                            options={"maxiter": maxiter, "ftol": 1e-9})
             load = self.load(self.pose(res.x[0], res.x[1], res.x[2:-1]))
             ok = (abs(load.hip_height - hip_height) < 1e-4 and np.abs(load.foot_tilt).max() < 1e-4
-                  and load.cop_inside(1e-4) and load.force[2] > 0 and load.leg_gap >= -1e-4
+                  and load.cop_inside(1e-4) and load.force[2] > 0 and load.self_gap >= -1e-4
                   and (trailing is None or (load.free_foot[0] <= -trailing + 1e-4 and load.free_foot[2] <= 1e-4)))
             if ok and load.peak < best[0]:
                 best = (load.peak, load, self.pose(res.x[0], res.x[1], res.x[2:-1]))
