@@ -21,6 +21,7 @@ import mujoco
 import numpy as np
 
 from chunkrl.envs.humanoid_stones.env import BODIES, BODY_DEFAULT, body_xml
+from chunkrl.envs.humanoid_stones.physics import lowest_point
 from chunkrl.envs.humanoid_stones.statics import OneFootStatics, climb_hip_height
 
 
@@ -31,12 +32,7 @@ def toe_reach(st: OneFootStatics) -> float:
     ankle = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "right_ankle")
     d.qpos[m.jnt_qposadr[ankle]] = m.jnt_range[ankle, 1]
     mujoco.mj_kinematics(m, d)
-    lowest = np.inf  # the lowest point of the foot's capsules, from the model's geoms (no literals)
-    for g in np.flatnonzero(m.geom_bodyid == st.foot):
-        if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_CAPSULE:
-            raise ValueError(f"foot geom {g} is not a capsule")
-        axis = d.geom_xmat[g].reshape(3, 3)[:, 2] * m.geom_size[g, 1]
-        lowest = min(lowest, min(d.geom_xpos[g][2] + s * axis[2] for s in (-1, 1)) - m.geom_size[g, 0])
+    lowest = lowest_point(m, d, np.flatnonzero(m.geom_bodyid == st.foot))
     return float(d.xpos[st.thigh][2] - lowest)
 
 

@@ -266,7 +266,7 @@ def test_vec_env_matches_single_env_step_for_step():
 
 
 def test_stepping_onto_the_target_pays_the_bonus_once_and_advances():
-    env = HumanoidStonesEnv(curriculum_level=0)
+    env = HumanoidStonesEnv(curriculum_level=0, start="rest")  # the rest pose: feet level under the root
     env.reset(seed=0)
     top = env.stone_tops[1]
     env.data.qpos[0:2], env.data.qpos[2] = top[:2], drop_height(env.model) + top[2]  # drop the body onto stone 1
@@ -366,7 +366,7 @@ def _contacts_from_mjdata(model, data, target):
 
 
 def test_sensor_readings_match_the_simulators_own_arrays():
-    env = HumanoidStonesEnv(curriculum_level=0)
+    env = HumanoidStonesEnv(curriculum_level=0, start="rest")  # drop_height is the rest pose's
     env.reset(seed=0)
     top = env.stone_tops[1]
     env.data.qpos[0:2], env.data.qpos[2] = top[:2], drop_height(env.model) + top[2]  # land on the target stone
@@ -455,8 +455,8 @@ def test_stone_slots_recycle_exactly_like_one_body_per_stone():
     # body for each of the 40 stones: bit-identical observations over 14 arrivals, and each
     # slot holds the stone the window says.
     from chunkrl.envs.humanoid_stones.env import XML, load_model
-    slots = HumanoidStonesEnv(curriculum_level=5)
-    full = HumanoidStonesEnv(curriculum_level=5, model=load_model(XML, n_slots=stones.N_STONES))
+    slots = HumanoidStonesEnv(curriculum_level=5, start="rest")  # dropped in the rest pose (drop_height)
+    full = HumanoidStonesEnv(curriculum_level=5, model=load_model(XML, n_slots=stones.N_STONES), start="rest")
     assert slots.task.n_slots == stones.N_SLOTS == 8 and full.task.n_slots == 40
     assert slots.model.ngeom == full.model.ngeom - 32
     slots.reset(seed=21), full.reset(seed=21)
@@ -485,8 +485,9 @@ def test_stone_slots_recycle_exactly_like_one_body_per_stone():
 
 
 def test_vec_env_moves_the_stone_slots_like_the_single_env():
-    venv = HumanoidStonesVecEnv(2, seed=5, curriculum_level=4, threads=2)
+    venv = HumanoidStonesVecEnv(2, seed=5, curriculum_level=4, threads=2, start="rest")  # dropped in the rest pose
     venv.reset()
+
     def place(k):
         for i in range(2):
             top = venv.task.top[i, k]

@@ -6,6 +6,7 @@ replaced it for speed and must give the same numbers: observations bit for bit, 
 terms to rounding, the same targets, falls and cell counts.
 """
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -85,7 +86,8 @@ def reward_reference(task, st, ph, actions):
     reached = touch_target & (st["contact_run"] >= T.CONTACT_STEPS_TO_ADVANCE) & (tgt < N_STONES - 1)
     near = np.hypot(*(ph["root"][:, :2] - centre).T) < T.TARGET_BONUS_RADIUS
     terms["target_bonus"] = np.where((tgt == N_STONES - 1) & near, T.TARGET_BONUS, 0.0)
-    terms["speed"] = -np.maximum(np.hypot(ph["qvel"][:, 0], ph["qvel"][:, 1]) - T.SPEED_LIMIT, 0.0)
+    v = ph["qvel"][:, 0:3] if task.speed_penalty == "3d" else ph["qvel"][:, 0:2]  # T.SPEED_PENALTIES
+    terms["speed"] = -np.maximum(np.linalg.norm(v, axis=1) - T.SPEED_LIMIT, 0.0)
     floor = np.minimum(st["top"][rows, tgt - 1, 2], st["top"][rows, tgt, 2]) + T.FELL_MARGIN
     tall = ph["tall_height"] if task.termination == "allsteps" else ph["height"]
     fell = (tall <= T.TALL_HEIGHT) | (ph["root"][:, 2] < floor)
@@ -112,19 +114,20 @@ def reward_reference(task, st, ph, actions):
     return np.stack([terms[k] for k in T.TERMS], axis=1), fell, truncated
 
 
-@pytest.mark.parametrize("level,behind,termination,step_point", [(1, False, "allsteps", "com"),
-                                                                (5, False, "frames", "ankle"),
-                                                                (5, True, "allsteps", "com")])
-def test_compiled_task_maths_match_the_numpy_rules(level, behind, termination, step_point):
+@pytest.mark.parametrize("level,behind,termination,step_point,speed,start",
+                         [(1, False, "allsteps", "com", "3d", "running"),
+                          (5, False, "frames", "ankle", "horizontal", "rest"),
+                          (5, True, "allsteps", "com", "3d", "rest")])
+def test_compiled_task_maths_match_the_numpy_rules(level, behind, termination, step_point, speed, start):
     n = 24
     venv = HumanoidStonesVecEnv(n, seed=3, curriculum_level=level, stall_steps=60, observe_behind=behind,
-                                termination=termination, step_point=step_point)
+                                termination=termination, step_point=step_point, speed_penalty=speed, start=start)
     assert venv.observation_space.shape == ((T.OBS_DIM_BEHIND if behind else T.OBS_DIM),)
     venv.task.cell_probs = np.full((GRID, GRID), 1.0 / GRID ** 2) if level == 5 else None
     task, physics = venv.task, venv.physics
     venv.reset()
     rng = np.random.default_rng(0)
-    arrivals = falls = 0
+    arrivals = falls = over_3d = 0
     for step in range(250):
         actions = rng.uniform(-0.4, 0.4, (n, 21))
         if step % 50 == 0:  # a few rows near the end of their sequence or of the episode
@@ -151,6 +154,9 @@ def test_compiled_task_maths_match_the_numpy_rules(level, behind, termination, s
         np.testing.assert_array_equal(task.observe(physics), obs_ref)
         arrivals += int((terms[:, T.TERMS.index("step_bonus")] > 0).sum())
         falls += int(fell.sum())
+        # the 3d rule differs from the horizontal one where the vertical speed tips the sum over the limit
+        over_3d += int(((np.linalg.norm(ph["qvel"][:, 0:3], axis=1) > T.SPEED_LIMIT)
+                        & (np.linalg.norm(ph["qvel"][:, 0:2], axis=1) <= T.SPEED_LIMIT)).sum())
         for i in np.flatnonzero(fell | truncated):
             venv._reset_one(i)
         # the rows just reset, as the vec env observes them
@@ -158,7 +164,8 @@ def test_compiled_task_maths_match_the_numpy_rules(level, behind, termination, s
         if rows.size:
             full = observe_reference(task, {k: getattr(task, k) for k in FIELDS}, readings(task, physics))
             np.testing.assert_array_equal(task.observe(physics, rows), full[rows])
-    assert falls > 10 and arrivals > 0  # the comparison covered ends of episodes and step bonuses
+    # the comparison covered ends of episodes, step bonuses and speeds the two speed rules tell apart
+    assert falls > 10 and arrivals > 0 and over_3d > 0
 
 
 def test_the_stone_behind_is_the_one_stood_on_then_the_one_just_touched():
@@ -195,7 +202,7 @@ def test_the_tall_rule_measures_on_allsteps_points_or_on_the_body_frames():
 
     ends = {}
     for rule in T.TERMINATIONS:
-        venv = HumanoidStonesVecEnv(2, seed=0, curriculum_level=0, termination=rule, body="v1")
+        venv = HumanoidStonesVecEnv(2, seed=0, curriculum_level=0, termination=rule, body="v1", start="rest")
         venv.reset()
         ph = venv.task.read(venv.physics)
         gap = ph.tall_height - ph.height
@@ -209,7 +216,7 @@ def test_the_tall_rule_measures_on_allsteps_points_or_on_the_body_frames():
         ends[rule] = (fell, venv.task.fall_cause.copy(), terms[:, T.TERMS.index("tall")])
     assert np.all(ends["frames"][0]) and np.all(ends["frames"][1] == T.FALL_CAUSES.index("toppled"))
     assert not np.any(ends["allsteps"][0]) and np.all(ends["allsteps"][2] == T.TALL_BONUS)
-    venv = HumanoidStonesVecEnv(2, seed=0, curriculum_level=0)
+    venv = HumanoidStonesVecEnv(2, seed=0, curriculum_level=0, start="rest")  # flat feet: the frames' offset alone
     venv.reset()
     ph = venv.task.read(venv.physics)
     gap = ph.tall_height - ph.height
@@ -240,25 +247,64 @@ def test_a_run_config_written_before_the_termination_field_reads_as_frames(tmp_p
         assert got.termination == rule and got.env_kwargs()["termination"] == rule
 
 
-def test_a_run_config_written_before_the_step_point_field_reads_as_ankle(tmp_path):
-    """Runs configured before session 25 paid the step bonus on the ankle frame; new ones on the
-    foot's centre of mass (ALLSTEPS's feet_xyz), and the run's env is built so."""
+def test_a_run_config_written_before_session_25_reads_its_old_task_rules(tmp_path):
+    """Runs configured before session 25 paid the step bonus on the ankle frame, penalised the
+    horizontal speed and reset from the rest pose; new ones follow ALLSTEPS's code (the foot's centre
+    of mass, the 3D speed, the running start), and the run's env is built so."""
     import json
     from dataclasses import asdict, replace
 
     from chunkrl.experts.ppo import make_vec, preset, read_run_config
 
+    fields = ("step_point", "speed_penalty", "start")
     cfg = asdict(preset("humanoid"))
-    assert cfg["step_point"] == "com"
-    old = {k: v for k, v in cfg.items() if k != "step_point"}
-    for name, config, point in (("old", old, "ankle"), ("new", cfg, "com")):
+    assert tuple(cfg[f] for f in fields) == ("com", "3d", "running")
+    old = {k: v for k, v in cfg.items() if k not in fields}
+    for name, config, rules in (("old", old, ("ankle", "horizontal", "rest")), ("new", cfg, ("com", "3d", "running"))):
         (tmp_path / name).mkdir()
         (tmp_path / name / "config.json").write_text(json.dumps({"kind": "ppo-expert", "config": config}))
         got = read_run_config(tmp_path / name)
-        assert got.step_point == point and got.env_kwargs()["step_point"] == point
+        assert tuple(getattr(got, f) for f in fields) == rules
+        assert tuple(got.env_kwargs()[f] for f in fields) == rules
         venv = make_vec(replace(got, n_envs=1))
-        assert venv.venv.task.step_point == point
+        assert tuple(getattr(venv.venv.task, f) for f in fields) == rules
         venv.close()
+    for field in fields:
+        with pytest.raises(ValueError, match=field):
+            replace(preset("humanoid"), **{field: "sideways"})
+        with pytest.raises(ValueError, match=field):  # a humanoid rule on another task
+            replace(preset("pendulum"), **{field: dict(zip(fields, ("ankle", "horizontal", "rest")))[field]})
+
+
+def test_the_running_start_is_allsteps_pose_with_its_noise_at_rest_on_stone_0():
+    """STARTS "running": every angle within RUNNING_NOISE of RUNNING_START (or at RUNNING_CLIP of its
+    range where that binds: the knee and elbows at 0 in the pose), all velocities 0, the lowest sole
+    point START_CLEARANCE above stone 0; "rest" keeps sessions 1-24's reset."""
+    from chunkrl.envs.humanoid_stones.physics import hinge_joints, lowest_point
+
+    venv = HumanoidStonesVecEnv(16, seed=5, curriculum_level=3, start="running")
+    venv.reset()
+    task, physics = venv.task, venv.physics
+    q, qd = physics.qpos[:, task.qadr], physics.qvel
+    u = 2.0 * (q - task.lo) / (task.hi - task.lo) - 1.0
+    assert np.all(np.abs(u) <= T.RUNNING_CLIP + 1e-12)
+    pose_u = np.clip(2.0 * (task.running_start - task.lo) / (task.hi - task.lo) - 1.0, -T.RUNNING_CLIP, T.RUNNING_CLIP)
+    inside = np.abs(u) < T.RUNNING_CLIP - 1e-9
+    assert np.all(np.abs(q - task.running_start)[inside] <= T.RUNNING_NOISE + 1e-12)
+    assert np.all(np.abs(u - pose_u)[~inside] <= 2 * T.RUNNING_NOISE / (task.hi - task.lo).min() + 1e-9)
+    knee = list(task.model.jnt_qposadr[hinge_joints(task.model)]).index(task.model.jnt_qposadr[task.model.joint("right_knee").id])
+    assert np.isclose(q[:, knee], -np.pi / 8, atol=T.RUNNING_NOISE).all()
+    assert (~inside).any() and np.all(qd == 0.0)  # some angle clipped (a knee or elbow near its limit)
+    data = mujoco.MjData(task.model)
+    for i in range(venv.num_envs):
+        data.qpos[:] = physics.qpos[i]
+        mujoco.mj_kinematics(task.model, data)
+        assert lowest_point(task.model, data, task.sole_geoms) == pytest.approx(task.top[i, 0, 2] + T.START_CLEARANCE,
+                                                                                abs=1e-9)
+    rest = HumanoidStonesVecEnv(4, seed=5, curriculum_level=3, start="rest")
+    rest.reset()
+    assert np.all(np.abs(rest.physics.qpos[:, rest.task.qadr]) <= T.INIT_QPOS_NOISE + 1e-12)
+    assert np.any(rest.physics.qvel != 0.0)
 
 
 def test_a_run_config_written_before_the_body_field_reads_as_v1_and_policies_get_their_runs_body(tmp_path):

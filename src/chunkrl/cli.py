@@ -49,7 +49,7 @@ def cmd_train_expert(args) -> int:
                        curriculum_ceiling=args.curriculum_ceiling,
                        curriculum_threshold=args.curriculum_threshold, climb_mix=args.climb_mix,
                        climb_reach=args.climb_reach, termination=args.termination, body=args.body,
-                       step_point=args.step_point)
+                       step_point=args.step_point, speed_penalty=args.speed_penalty, start=args.start)
     e = ref["expert"]
     print(f"expert {args.task}: mean {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "
           f"{e['episodes']} episodes; reference ({ref['reference_policy']}) {ref['reference']['mean']:.1f}; "
@@ -88,6 +88,8 @@ def cmd_evaluate(args) -> int:
         extra["termination"] = env.unwrapped.task.termination
         extra["body"] = env.unwrapped.body
         extra["step_point"] = env.unwrapped.task.step_point
+        extra["speed_penalty"] = env.unwrapped.task.speed_penalty
+        extra["start"] = env.unwrapped.task.start
     path = write_eval(Path(args.out), summary, extra)
     norm = f", normalised {summary['normalized_mean']:.3f} +- {summary['normalized_stderr']:.3f}" if "normalized_mean" in summary else ""
     print(f"{desc['policy']} [{desc['executor']}]: return {summary['mean']:.2f} +- {summary['stderr']:.2f} "
@@ -142,17 +144,19 @@ def _policy_env_kwargs(args) -> dict:
 def _level_kwargs(args) -> dict:
     """--level: the humanoid's curriculum level (default: the hardest, 5); --termination: how
     its "tall" rule measures height (default "allsteps", task.py TERMINATIONS); --step-point: the
-    foot point of the step bonus (default "com", task.py STEP_POINTS); --body: the body, over the
-    one the policy's run recorded (runtime/build.py ``policy_body``)."""
+    foot point of the step bonus (default "com", task.py STEP_POINTS); --speed-penalty and --start
+    (task.py SPEED_PENALTIES, STARTS); --body: the body, over the one the policy's run recorded
+    (runtime/build.py ``policy_body``)."""
     kwargs = {}
     if getattr(args, "body", None) is not None:
         if args.task != "humanoid":
             raise ChunkRLError("--body picks the humanoid's body; other tasks have only one")
         kwargs["body"] = args.body
-    if getattr(args, "step_point", None) is not None:
-        if args.task != "humanoid":
-            raise ChunkRLError("--step-point is the humanoid's step bonus; other tasks have none")
-        kwargs["step_point"] = args.step_point
+    for name, flag in (("step_point", "--step-point"), ("speed_penalty", "--speed-penalty"), ("start", "--start")):
+        if getattr(args, name, None) is not None:
+            if args.task != "humanoid":
+                raise ChunkRLError(f"{flag} is a humanoid task rule; other tasks have none")
+            kwargs[name] = getattr(args, name)
     if getattr(args, "termination", None) is not None:
         if args.task != "humanoid":
             raise ChunkRLError("--termination is the humanoid's fall rule; other tasks have none")
@@ -470,6 +474,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="humanoid: the point of each foot the step bonus measures (default com, ALLSTEPS's foot "
                         "centre of mass; ankle: the foot frame of runs before session 25); on --resume, recorded "
                         "as a change")
+    t.add_argument("--speed-penalty", choices=["3d", "horizontal"],
+                   help="humanoid: the speed the speed penalty measures (default 3d, ALLSTEPS's; horizontal: runs "
+                        "before session 25); on --resume, recorded as a change")
+    t.add_argument("--start", choices=["running", "rest"],
+                   help="humanoid: the reset pose (default running, ALLSTEPS's running start; rest: the rest pose of "
+                        "runs before session 25); on --resume, recorded as a change")
     t.add_argument("--n-epochs", type=_positive_int, metavar="K",
                    help="PPO epochs per update (default: the task preset, 10); on --resume, recorded as a change")
     t.add_argument("--gamma", type=float, metavar="G",
@@ -525,6 +535,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--step-point", choices=["com", "ankle"],
                    help="humanoid: the point of each foot the step bonus measures (default com, ALLSTEPS's; "
                         "ankle: the foot frame of sessions 1-24)")
+    e.add_argument("--speed-penalty", choices=["3d", "horizontal"],
+                   help="humanoid: the speed the speed penalty measures (default 3d, ALLSTEPS's; horizontal: "
+                        "sessions 1-24)")
+    e.add_argument("--start", choices=["running", "rest"],
+                   help="humanoid: the reset pose (default running, ALLSTEPS's running start; rest: sessions 1-24)")
     e.add_argument("--expert", help="single-step expert for repeat/adaptive/variable (default: the policy's own)")
     e.add_argument("--value", help="chunked-value dir (from fit-value) for --executor adaptive|variable")
     e.add_argument("--rho", type=float, help="regret threshold ratio in (0, 1) (Algorithm 2)")

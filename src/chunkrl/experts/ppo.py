@@ -178,6 +178,10 @@ class PPOExpertConfig:
     step_point: str = "com"
     """Humanoid: the point of each foot the step bonus measures (task.py STEP_POINTS). A config.json
     without the field was written before session 25 and trained on "ankle" (``read_run_config``)."""
+    speed_penalty: str = "3d"
+    """Humanoid: what the speed penalty measures (task.py SPEED_PENALTIES); before session 25: "horizontal"."""
+    start: str = "running"
+    """Humanoid: how resets pose the body (task.py STARTS); before session 25: "rest"."""
 
     def __post_init__(self):
         if self.actor not in ("mlp", "allsteps"):
@@ -242,18 +246,22 @@ class PPOExpertConfig:
             raise ValueError(f"body must be one of {tuple(BODIES)}, got {self.body!r}")
         if self.task != "humanoid" and self.body != "allsteps":
             raise ValueError(f"body is a humanoid setting, not {self.task!r}'s")
-        from chunkrl.envs.humanoid_stones.task import STEP_POINTS
+        from chunkrl.envs.humanoid_stones.task import SPEED_PENALTIES, STARTS, STEP_POINTS
 
-        if self.step_point not in STEP_POINTS:
-            raise ValueError(f"step_point must be one of {STEP_POINTS}, got {self.step_point!r}")
-        if self.task != "humanoid" and self.step_point != "com":
-            raise ValueError(f"step_point is a humanoid setting, not {self.task!r}'s")
+        for name, value, allowed, default in (("step_point", self.step_point, STEP_POINTS, "com"),
+                                              ("speed_penalty", self.speed_penalty, SPEED_PENALTIES, "3d"),
+                                              ("start", self.start, STARTS, "running")):
+            if value not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+            if self.task != "humanoid" and value != default:
+                raise ValueError(f"{name} is a humanoid setting, not {self.task!r}'s")
 
     def env_kwargs(self) -> dict:
         """The task env's settings this run trains and evaluates with (make_env's kwargs)."""
         if self.task != "humanoid":
             return {}
         return {"termination": self.termination, "body": self.body, "step_point": self.step_point,
+                "speed_penalty": self.speed_penalty, "start": self.start,
                 **({"observe_behind": True} if self.observe_behind else {})}
 
     def sampling_config(self):
@@ -581,7 +589,8 @@ def make_vec(cfg: PPOExpertConfig, level: int = 0):
         return VecMonitor(HumanoidStonesVecEnv(cfg.n_envs, seed=cfg.seed, curriculum_level=level,
                                                stall_steps=cfg.stall_steps, observe_behind=cfg.observe_behind,
                                                visited=cfg.visited_config(), termination=cfg.termination,
-                                               body=cfg.body, step_point=cfg.step_point),
+                                               body=cfg.body, step_point=cfg.step_point,
+                                               speed_penalty=cfg.speed_penalty, start=cfg.start),
                           info_keywords=("stones_reached",))
     from stable_baselines3.common.env_util import make_vec_env
 
@@ -630,6 +639,8 @@ def read_run_config(run: Path) -> PPOExpertConfig:
         saved.setdefault("termination", "frames")  # what runs configured before the field trained on
         saved.setdefault("body", "v1")
         saved.setdefault("step_point", "ankle")
+        saved.setdefault("speed_penalty", "horizontal")
+        saved.setdefault("start", "rest")
     return PPOExpertConfig(**saved)
 
 
@@ -731,7 +742,7 @@ RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_lev
                     "mirror_fraction", "n_epochs", "curriculum_floor", "gamma", "observe_behind", "learning_rate",
                     "lr_min", "action_std_reset", "visited_starts", "visited_min_target",
                     "curriculum_ceiling", "curriculum_threshold", "climb_mix", "climb_reach", "termination", "body",
-                    "step_point")
+                    "step_point", "speed_penalty", "start")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 

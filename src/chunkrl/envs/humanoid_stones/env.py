@@ -23,7 +23,10 @@ Choices where the facts leave room (tested in tests/test_humanoid.py):
 * The step bonus uses the horizontal distance of the closest foot to the stone centre, measured
   from the foot's centre of mass as ALLSTEPS's ``feet_xyz`` (``step_point`` "com", the default
   since session 25; "ankle": the foot frame of sessions 1-24, task.py STEP_POINTS).
-* Resets perturb joint angles by U(-0.05, 0.05) rad and velocities by U(-0.1, 0.1).
+* Resets start from ALLSTEPS's "running start" pose, each angle + U(-0.1, 0.1) rad, at rest
+  (``start`` "running", the default since session 25; "rest": the rest pose + U(-0.05, 0.05) rad,
+  velocities U(-0.1, 0.1), sessions 1-24; task.py STARTS). The speed penalty takes the root's
+  3D speed as ALLSTEPS's code does (``speed_penalty`` "3d"; "horizontal": sessions 1-24).
 """
 
 from __future__ import annotations
@@ -127,7 +130,7 @@ class HumanoidStonesEnv(gym.Env):
 
     def __init__(self, curriculum_level: int = MAX_LEVEL, render_mode: str | None = None,
                  model: mujoco.MjModel | None = None, observe_behind: bool = False, termination: str = "allsteps",
-                 body: str = BODY_DEFAULT, step_point: str = "com"):
+                 body: str = BODY_DEFAULT, step_point: str = "com", speed_penalty: str = "3d", start: str = "running"):
         xml = body_xml(body)  # checked even when ``model`` is given
         self.body = body
         self.model = model if model is not None else load_model(xml)
@@ -136,7 +139,7 @@ class HumanoidStonesEnv(gym.Env):
         self.physics = BatchPhysics(self.model, 1, threads=1)
         self.render_mode = render_mode
         self.task = StonesTask(self.model, 1, curriculum_level, observe_behind=observe_behind, termination=termination,
-                               step_point=step_point)
+                               step_point=step_point, speed_penalty=speed_penalty, start=start)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(self.model.nu,), dtype=np.float32)
         high = np.full(self.task.obs_dim, np.inf, np.float32)
         high[:OBS_ROBOT] = 5.0

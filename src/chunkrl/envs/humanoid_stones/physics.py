@@ -47,6 +47,21 @@ def hinge_joints(model: mujoco.MjModel) -> list[int]:
     return [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
 
 
+def lowest_point(model: mujoco.MjModel, data: mujoco.MjData, geoms) -> float:
+    """The lowest world z of the capsules and spheres ``geoms`` in ``data``'s pose (its geom frames:
+    after mj_kinematics or mj_forward)."""
+    low = np.inf
+    for g in geoms:
+        kind, r = model.geom_type[g], model.geom_size[g, 0]
+        if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:  # the lower end of its axis, less the radius
+            low = min(low, data.geom_xpos[g, 2] - abs(data.geom_xmat[g, 8]) * model.geom_size[g, 1] - r)
+        elif kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+            low = min(low, data.geom_xpos[g, 2] - r)
+        else:
+            raise ValueError(f"geom {g}: lowest_point takes capsules and spheres, not type {int(kind)}")
+    return float(low)
+
+
 def sensor_contacts(n_slots: int) -> slice:
     """Where the (foot, stone slot) contact counts lie in sensordata, foot-major (2 x n_slots)."""
     return slice(SENSOR_CONTACTS_START, SENSOR_CONTACTS_START + 2 * n_slots)

@@ -17,8 +17,9 @@ import mujoco
 import numpy as np
 from numba import njit
 
-from chunkrl.envs.humanoid_stones.physics import (SENSOR_FEET_COM, SENSOR_FEET_POS, SENSOR_ROOT_POS, SENSOR_ROOT_QUAT,
-                                                  BatchPhysics, hinge_joints, sensor_contacts)
+from chunkrl.envs.humanoid_stones.physics import (FEET, SENSOR_FEET_COM, SENSOR_FEET_POS, SENSOR_ROOT_POS,
+                                                  SENSOR_ROOT_QUAT, BatchPhysics, hinge_joints, lowest_point,
+                                                  sensor_contacts)
 from chunkrl.envs.humanoid_stones.stones import BEHIND, GRID, N_STONES, PARKED, make_layout, stone_poses
 
 CONTROL_HZ = 60.0
@@ -62,6 +63,27 @@ STEP_POINTS = ("com", "ankle")
 reports a link's position as its centre of mass), 0.07 m ahead of the ankle on both bodies.
 "ankle" (sessions 1-24): the foot body's frame, the ankle joint, so the bonus peaked with the heel
 0.07 m further forward on the stone than ALLSTEPS's; kept for the runs that trained on it."""
+SPEED_PENALTIES = ("3d", "horizontal")
+"""What the speed penalty max(|v| - SPEED_LIMIT, 0) measures (``StonesTask(speed_penalty=...)``):
+"3d" (from session 25): the root's whole linear velocity, as ALLSTEPS's code
+(belinghy/SteppingStone walker3d_envs.py ``calc_base_reward``: the norm of ``body_vel``'s three
+components), so a fast climb or drop counts too; "horizontal" (sessions 1-24): its x, y part."""
+STARTS = ("running", "rest")
+"""How a reset poses the body (``StonesTask(start=...)``).
+
+"running" (from session 25): ALLSTEPS's, whose stepper env sets ``set_base_pose("running_start")``
+and whose robots.py ``reset(random_pose=True)`` adds U(-RUNNING_NOISE, RUNNING_NOISE) rad to each
+angle, clips it to RUNNING_CLIP of its range in the [-1, 1] scale (so a joint at a limit in the pose,
+a knee or elbow at 0, starts just inside it) and zeroes every velocity; the body is then dropped
+so its lowest sole point is START_CLEARANCE above stone 0. "rest" (sessions 1-24): the rest pose
+(all angles 0: the T pose on the allsteps body, arms down on v1) + U(-0.05, 0.05) rad clipped to
+the ranges, velocities U(-0.1, 0.1), the chest START_CLEARANCE above its rest height."""
+RUNNING_START = {"right_hip_y": -math.pi / 8, "right_knee": -math.pi / 8, "left_hip_y": math.pi / 10,
+                 "right_shoulder_x": math.pi / 3, "left_shoulder_x": math.pi / 3, "right_shoulder_z": -math.pi / 6,
+                 "left_shoulder_z": math.pi / 6, "right_elbow": math.pi / 3, "left_elbow": math.pi / 3}
+"""ALLSTEPS's "running_start" (robots.py ``set_base_pose``), rad: the right leg forward and bent,
+the left back, the arms lowered 60 deg and swung opposite, the elbows bent; other angles 0."""
+RUNNING_NOISE, RUNNING_CLIP = 0.1, 0.95
 TALL_BONUS, FALL_PENALTY = 2.0, -1.0
 ENERGY_VEL_COEF, ENERGY_ACT_COEF = 4.5, 0.225
 JOINT_LIMIT_FRACTION, JOINT_LIMIT_COST = 0.99, 0.1
@@ -163,7 +185,7 @@ def _observe(rows, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, tilt,
 @njit(cache=True)
 def _reward(actions, act_dof, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, cell, target, contact_run,
             bonus_paid, prev_dist, since_progress, steps, stall_steps, cell_reached, cell_failed,
-            reward, terms, cause, truncated, allsteps_tall, step_com):
+            reward, terms, cause, truncated, allsteps_tall, step_com, speed_3d):
     """Every row's reward terms (allsteps.md "Reward and termination", TERMS order) into ``terms``
     and their sum into ``reward``; advances the targets and counts arrivals and falls per cell.
     ``cause``: the FALL_CAUSES code of the rule that ended the row's episode, 0 if none."""
@@ -198,7 +220,10 @@ def _reward(actions, act_dof, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots,
         reached = on_target and contact_run[i] >= CONTACT_STEPS_TO_ADVANCE and k < N_STONES - 1
         near = math.hypot(rx - cx, ry - cy) < TARGET_BONUS_RADIUS
         target_bonus = TARGET_BONUS if (k == N_STONES - 1 and near) else 0.0
-        speed = -max(math.hypot(state[i, qv0], state[i, qv0 + 1]) - SPEED_LIMIT, 0.0)
+        v = math.hypot(state[i, qv0], state[i, qv0 + 1])
+        if speed_3d:  # SPEED_PENALTIES
+            v = math.hypot(v, state[i, qv0 + 2])
+        speed = -max(v - SPEED_LIMIT, 0.0)
         # a fall: too low above the lowest foot (TERMINATIONS), or off the stones
         floor = min(top[i, k - 1, 2], top[i, k, 2]) + FELL_MARGIN
         toppled = (_tall_height(sens, i) if allsteps_tall else height) <= TALL_HEIGHT
@@ -266,17 +291,26 @@ class StonesTask:
     """Task state of N humanoids (layouts, target stone, counters) and the obs/reward maths."""
 
     def __init__(self, model: mujoco.MjModel, n: int, level: int, stall_steps: int | None = None,
-                 observe_behind: bool = False, termination: str = "allsteps", step_point: str = "com"):
+                 observe_behind: bool = False, termination: str = "allsteps", step_point: str = "com",
+                 speed_penalty: str = "3d", start: str = "running"):
         if termination not in TERMINATIONS:
             raise ValueError(f"termination must be one of {TERMINATIONS}, got {termination!r}")
         if step_point not in STEP_POINTS:
             raise ValueError(f"step_point must be one of {STEP_POINTS}, got {step_point!r}")
+        if speed_penalty not in SPEED_PENALTIES:
+            raise ValueError(f"speed_penalty must be one of {SPEED_PENALTIES}, got {speed_penalty!r}")
+        if start not in STARTS:
+            raise ValueError(f"start must be one of {STARTS}, got {start!r}")
         m = self.model = model
         self.n = n
         self.termination = termination
         """How the "tall" rule measures height (TERMINATIONS)."""
         self.step_point = step_point
         """The point of each foot the step bonus measures (STEP_POINTS)."""
+        self.speed_penalty = speed_penalty
+        """What the speed penalty measures (SPEED_PENALTIES)."""
+        self.start = start
+        """How a reset poses the body (STARTS)."""
         self.observe_behind = bool(observe_behind)
         self.obs_dim = OBS_DIM_BEHIND if self.observe_behind else OBS_DIM
         """60 values (the paper version) or, observing the stone behind, 65 (OBS_DIM_BEHIND)."""
@@ -290,7 +324,10 @@ class StonesTask:
         self.act_dof = m.jnt_dofadr[m.actuator_trnid[:, 0]]
         """(nu,) velocity address of the joint each actuator drives (actuator order is not joint order)."""
         self.lo, self.hi = m.jnt_range[hinges, 0], m.jnt_range[hinges, 1]
+        self.running_start = np.array([RUNNING_START.get(m.joint(j).name, 0.0) for j in hinges])
+        """(n hinges,) RUNNING_START in hinge order (STARTS "running")."""
         body = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
+        self.sole_geoms = np.flatnonzero(np.isin(m.geom_bodyid, [body(f) for f in FEET]))
         self.root = body("chest")
         self.n_slots = 0  # stone slots (stones.py, "Stone slots"): bodies stone0, stone1, ...
         while body(f"stone{self.n_slots}") >= 0:
@@ -360,10 +397,18 @@ class StonesTask:
         j = np.minimum(k, N_STONES - 1)
         data.mocap_pos[self.stone_mocap] = np.where((k < N_STONES)[:, None], self.stone_pos[i, j], PARKED)
         data.mocap_quat[self.stone_mocap] = self.stone_quat[i, j]
-        q = data.qpos[self.qadr] + rng.uniform(-INIT_QPOS_NOISE, INIT_QPOS_NOISE, len(self.qadr))
-        data.qpos[self.qadr] = np.clip(q, self.lo, self.hi)
-        data.qvel[:] = rng.uniform(-INIT_QVEL_NOISE, INIT_QVEL_NOISE, self.model.nv)
-        data.qpos[2] += START_CLEARANCE  # start just above stone 0
+        if self.start == "running":  # STARTS
+            q = self.running_start + rng.uniform(-RUNNING_NOISE, RUNNING_NOISE, len(self.qadr))
+            u = np.clip(2.0 * (q - self.lo) / (self.hi - self.lo) - 1.0, -RUNNING_CLIP, RUNNING_CLIP)
+            data.qpos[self.qadr] = self.lo + 0.5 * (u + 1.0) * (self.hi - self.lo)
+            data.qvel[:] = 0.0
+            mujoco.mj_kinematics(self.model, data)
+            data.qpos[2] += self.top[i, 0, 2] + START_CLEARANCE - lowest_point(self.model, data, self.sole_geoms)
+        else:
+            q = data.qpos[self.qadr] + rng.uniform(-INIT_QPOS_NOISE, INIT_QPOS_NOISE, len(self.qadr))
+            data.qpos[self.qadr] = np.clip(q, self.lo, self.hi)
+            data.qvel[:] = rng.uniform(-INIT_QVEL_NOISE, INIT_QVEL_NOISE, self.model.nv)
+            data.qpos[2] += START_CLEARANCE  # start just above stone 0
         mujoco.mj_forward(self.model, data)
         self.target[i], self.contact_run[i], self.bonus_paid[i], self.steps[i] = 1, 0, False, 0
         self.since_progress[i] = 0
@@ -403,7 +448,7 @@ class StonesTask:
         _reward(np.ascontiguousarray(actions, np.float64), self.act_dof, *self._kernel_args(physics), self.top,
                 self.cell, self.target, self.contact_run, self.bonus_paid, self.prev_dist, self.since_progress, self.steps,
                 stall, self.cell_reached, self.cell_failed, reward, terms, self.fall_cause, truncated,
-                self.termination == "allsteps", self.step_point == "com")
+                self.termination == "allsteps", self.step_point == "com", self.speed_penalty == "3d")
         return reward, terms, self.fall_cause > 0, truncated
 
     # ---- snapshot of one row -----------------------------------------------------------------

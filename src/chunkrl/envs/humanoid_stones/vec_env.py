@@ -29,7 +29,8 @@ class HumanoidStonesVecEnv(VecEnv):
     def __init__(self, num_envs: int, seed: int = 0, curriculum_level: int = 0, threads: int = 2,
                  stall_steps: int | None = None, n_slots: int = N_SLOTS, observe_behind: bool = False,
                  visited: VisitedStartsConfig | None = None, termination: str = "allsteps",
-                 body: str = BODY_DEFAULT, step_point: str = "com"):
+                 body: str = BODY_DEFAULT, step_point: str = "com", speed_penalty: str = "3d",
+                 start: str = "running"):
         if num_envs < 1 or threads < 1:
             raise ValueError("num_envs and threads must be >= 1")
         self.body = body
@@ -37,7 +38,7 @@ class HumanoidStonesVecEnv(VecEnv):
         self.physics = BatchPhysics(self.model, num_envs, threads)
         self._scratch = mujoco.MjData(self.model)  # resets are built here, then loaded into a row
         self.task = StonesTask(self.model, num_envs, curriculum_level, stall_steps, observe_behind, termination,
-                               step_point)
+                               step_point, speed_penalty, start)
         spaces = HumanoidStonesEnv(model=self.model, observe_behind=observe_behind, body=body)
         super().__init__(num_envs, spaces.observation_space, spaces.action_space)
         self._actions = np.zeros((num_envs, self.model.nu))
