@@ -22,6 +22,44 @@ def _positive_int(text: str) -> int:
     return v
 
 
+# The humanoid's task rules (envs/humanoid_stones/task.py): a run records its own, evaluate takes
+# ALLSTEPS's unless told. (flag, choices as in task.py's constant -- ALLSTEPS's first --, what it
+# sets, when the other choice held). tests/test_cli.py checks the choices against task.py.
+TASK_RULES = (
+    ("--termination", ("allsteps", "frames"), "TERMINATIONS", "the points the fall rule measures height on",
+     "sessions 1-22"),
+    ("--step-point", ("com", "ankle"), "STEP_POINTS", "the point of each foot the step bonus measures "
+     "(com: the foot's centre of mass; ankle: its frame)", "sessions 1-24"),
+    ("--speed-penalty", ("3d", "horizontal"), "SPEED_PENALTIES", "the speed the speed penalty measures",
+     "sessions 1-24"),
+    ("--start", ("running", "rest"), "STARTS", "the reset pose (running: ALLSTEPS's running start)", "sessions 1-24"),
+)
+
+
+def _add_task_rule_args(parser, recorded: bool) -> None:
+    for flag, choices, const, what, before in TASK_RULES:
+        tail = "; on --resume, recorded as a change" if recorded else ""
+        parser.add_argument(flag, choices=list(choices),
+                            help=f"humanoid: {what} (task.py {const}; default {choices[0]}, ALLSTEPS's code; "
+                                 f"{choices[1]}: {before}){tail}")
+
+
+def _rule_dest(flag: str) -> str:
+    return flag[2:].replace("-", "_")  # "--step-point" -> step_point: the env, task and config name
+
+
+def _task_rules(args) -> dict:
+    """The task-rule flags given ({dest: value}); an error if given for another task than the humanoid."""
+    given = {}
+    for flag, *_ in TASK_RULES:
+        dest = _rule_dest(flag)
+        if getattr(args, dest, None) is not None:
+            if args.task != "humanoid":
+                raise ChunkRLError(f"{flag} is a humanoid task rule; other tasks have none")
+            given[dest] = getattr(args, dest)
+    return given
+
+
 def cmd_train_expert(args) -> int:
     from dataclasses import replace
 
@@ -48,8 +86,8 @@ def cmd_train_expert(args) -> int:
                        visited_min_target=args.visited_min_target,
                        curriculum_ceiling=args.curriculum_ceiling,
                        curriculum_threshold=args.curriculum_threshold, climb_mix=args.climb_mix,
-                       climb_reach=args.climb_reach, termination=args.termination, body=args.body,
-                       step_point=args.step_point, speed_penalty=args.speed_penalty, start=args.start)
+                       climb_reach=args.climb_reach, body=args.body,
+                       **{_rule_dest(flag): getattr(args, _rule_dest(flag)) for flag, *_ in TASK_RULES})
     e = ref["expert"]
     print(f"expert {args.task}: mean {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "
           f"{e['episodes']} episodes; reference ({ref['reference_policy']}) {ref['reference']['mean']:.1f}; "
@@ -85,11 +123,8 @@ def cmd_evaluate(args) -> int:
     if args.level is not None:
         extra["curriculum_level"] = args.level  # the normalisation's reference is at the hardest level
     if args.task == "humanoid":
-        extra["termination"] = env.unwrapped.task.termination
         extra["body"] = env.unwrapped.body
-        extra["step_point"] = env.unwrapped.task.step_point
-        extra["speed_penalty"] = env.unwrapped.task.speed_penalty
-        extra["start"] = env.unwrapped.task.start
+        extra.update({_rule_dest(flag): getattr(env.unwrapped.task, _rule_dest(flag)) for flag, *_ in TASK_RULES})
     path = write_eval(Path(args.out), summary, extra)
     norm = f", normalised {summary['normalized_mean']:.3f} +- {summary['normalized_stderr']:.3f}" if "normalized_mean" in summary else ""
     print(f"{desc['policy']} [{desc['executor']}]: return {summary['mean']:.2f} +- {summary['stderr']:.2f} "
@@ -142,25 +177,15 @@ def _policy_env_kwargs(args) -> dict:
 
 
 def _level_kwargs(args) -> dict:
-    """--level: the humanoid's curriculum level (default: the hardest, 5); --termination: how
-    its "tall" rule measures height (default "allsteps", task.py TERMINATIONS); --step-point: the
-    foot point of the step bonus (default "com", task.py STEP_POINTS); --speed-penalty and --start
-    (task.py SPEED_PENALTIES, STARTS); --body: the body, over the one the policy's run recorded
+    """--level: the humanoid's curriculum level (default: the hardest, 5); the task-rule flags
+    (TASK_RULES; default ALLSTEPS's); --body: the body, over the one the policy's run recorded
     (runtime/build.py ``policy_body``)."""
     kwargs = {}
     if getattr(args, "body", None) is not None:
         if args.task != "humanoid":
             raise ChunkRLError("--body picks the humanoid's body; other tasks have only one")
         kwargs["body"] = args.body
-    for name, flag in (("step_point", "--step-point"), ("speed_penalty", "--speed-penalty"), ("start", "--start")):
-        if getattr(args, name, None) is not None:
-            if args.task != "humanoid":
-                raise ChunkRLError(f"{flag} is a humanoid task rule; other tasks have none")
-            kwargs[name] = getattr(args, name)
-    if getattr(args, "termination", None) is not None:
-        if args.task != "humanoid":
-            raise ChunkRLError("--termination is the humanoid's fall rule; other tasks have none")
-        kwargs["termination"] = args.termination
+    kwargs.update(_task_rules(args))
     if getattr(args, "level", None) is None:
         return kwargs
     if args.task != "humanoid":
@@ -464,22 +489,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--climb-reach", type=int, metavar="K",
                    help="humanoid, --climb-mix: draw the climbs from the next K pitch bins beyond the level "
                         "(default 0: all, up to +40 deg); on --resume, recorded as a change")
-    t.add_argument("--termination", choices=["allsteps", "frames"],
-                   help="humanoid: the points the fall rule measures height on (default allsteps, ALLSTEPS's; "
-                        "frames: the body frames of runs before session 23); on --resume, recorded as a change")
     t.add_argument("--body", choices=["allsteps", "v1"],
                    help="humanoid: the body (default allsteps, ALLSTEPS's walker3d.xml placement; v1: the body of "
                         "runs before session 24); on --resume, recorded as a change (the weights carry over)")
-    t.add_argument("--step-point", choices=["com", "ankle"],
-                   help="humanoid: the point of each foot the step bonus measures (default com, ALLSTEPS's foot "
-                        "centre of mass; ankle: the foot frame of runs before session 25); on --resume, recorded "
-                        "as a change")
-    t.add_argument("--speed-penalty", choices=["3d", "horizontal"],
-                   help="humanoid: the speed the speed penalty measures (default 3d, ALLSTEPS's; horizontal: runs "
-                        "before session 25); on --resume, recorded as a change")
-    t.add_argument("--start", choices=["running", "rest"],
-                   help="humanoid: the reset pose (default running, ALLSTEPS's running start; rest: the rest pose of "
-                        "runs before session 25); on --resume, recorded as a change")
+    _add_task_rule_args(t, recorded=True)
     t.add_argument("--n-epochs", type=_positive_int, metavar="K",
                    help="PPO epochs per update (default: the task preset, 10); on --resume, recorded as a change")
     t.add_argument("--gamma", type=float, metavar="G",
@@ -526,20 +539,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=10_000, help="episode i uses seed + i (default 10000)")
     e.add_argument("--out", required=True, help="output directory for eval.json")
     e.add_argument("--level", type=int, help="humanoid: curriculum level 0 (flat) .. 5 (default 5, the hardest)")
-    e.add_argument("--termination", choices=["allsteps", "frames"],
-                   help="humanoid: the points the fall rule measures height on (default allsteps; frames: "
-                        "the body frames of sessions 1-22)")
     e.add_argument("--body", choices=["allsteps", "v1"],
                    help="humanoid: the body (default: the one the policy's run trained, else allsteps; v1: the "
                         "body of sessions 1-23)")
-    e.add_argument("--step-point", choices=["com", "ankle"],
-                   help="humanoid: the point of each foot the step bonus measures (default com, ALLSTEPS's; "
-                        "ankle: the foot frame of sessions 1-24)")
-    e.add_argument("--speed-penalty", choices=["3d", "horizontal"],
-                   help="humanoid: the speed the speed penalty measures (default 3d, ALLSTEPS's; horizontal: "
-                        "sessions 1-24)")
-    e.add_argument("--start", choices=["running", "rest"],
-                   help="humanoid: the reset pose (default running, ALLSTEPS's running start; rest: sessions 1-24)")
+    _add_task_rule_args(e, recorded=False)
     e.add_argument("--expert", help="single-step expert for repeat/adaptive/variable (default: the policy's own)")
     e.add_argument("--value", help="chunked-value dir (from fit-value) for --executor adaptive|variable")
     e.add_argument("--rho", type=float, help="regret threshold ratio in (0, 1) (Algorithm 2)")
