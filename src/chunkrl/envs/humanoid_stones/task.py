@@ -293,14 +293,10 @@ class StonesTask:
     def __init__(self, model: mujoco.MjModel, n: int, level: int, stall_steps: int | None = None,
                  observe_behind: bool = False, termination: str = "allsteps", step_point: str = "com",
                  speed_penalty: str = "3d", start: str = "running"):
-        if termination not in TERMINATIONS:
-            raise ValueError(f"termination must be one of {TERMINATIONS}, got {termination!r}")
-        if step_point not in STEP_POINTS:
-            raise ValueError(f"step_point must be one of {STEP_POINTS}, got {step_point!r}")
-        if speed_penalty not in SPEED_PENALTIES:
-            raise ValueError(f"speed_penalty must be one of {SPEED_PENALTIES}, got {speed_penalty!r}")
-        if start not in STARTS:
-            raise ValueError(f"start must be one of {STARTS}, got {start!r}")
+        for name, value, allowed in (("termination", termination, TERMINATIONS), ("step_point", step_point, STEP_POINTS),
+                                     ("speed_penalty", speed_penalty, SPEED_PENALTIES), ("start", start, STARTS)):
+            if value not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
         m = self.model = model
         self.n = n
         self.termination = termination
