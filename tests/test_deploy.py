@@ -87,7 +87,9 @@ def test_the_runtime_never_imports_torch(pendulum_run, tmp_path):
 
 def test_humanoid_expert_architecture_exports(tmp_path):
     """Softsign trunk and tanh-bounded mean (the ALLSTEPS actor) survive the export."""
-    env = make_env("humanoid")
+    from chunkrl.runtime.build import policy_env_kwargs
+
+    env = make_env("humanoid", **policy_env_kwargs("humanoid", shipped_expert_dir("humanoid")))
     expert = load_expert(shipped_expert_dir("humanoid"), env)
     policy = ChunkPolicy.bootstrapped(expert.actor, 6, expert.act_low, expert.act_high)
     (tmp_path / "pol").mkdir()
@@ -133,16 +135,26 @@ def test_cli_export_then_evaluate_through_onnx(pendulum_run, tmp_path, capsys):
     assert onnx["mean"] == pytest.approx(ref["mean"], rel=1e-4) and "normalized_mean" in onnx
 
 
-def test_a_humanoid_bundle_keeps_the_body_its_expert_trained(tmp_path):
+def test_a_humanoid_bundle_keeps_the_body_and_observation_its_expert_trained(tmp_path):
     """The manifest records the env settings (body, observation) the policy's run trained with, so the
-    bundle alone, copied away from its run, gets that env: the shipped expert trained the v1 body, not
-    the default."""
+    bundle alone, copied away from its run, gets that env. The expert here (an untrained PPO run
+    directory) trained neither default: the v1 body and the 65-value observation."""
+    from stable_baselines3 import PPO
+
     from chunkrl.envs.humanoid_stones.env import BODY_DEFAULT
+    from chunkrl.envs.humanoid_stones.task import OBS_DIM_BEHIND
     from chunkrl.runtime.build import policy_body, policy_env_kwargs
 
-    expert_dir = shipped_expert_dir("humanoid")
-    assert policy_body(expert_dir) == "v1" != BODY_DEFAULT
-    expert = load_expert(expert_dir, make_env("humanoid", body="v1"))
+    trained = {"body": "v1", "observe_behind": True}
+    assert BODY_DEFAULT != "v1"
+    env = make_env("humanoid", **trained)
+    expert_dir = tmp_path / "expert"
+    PPO("MlpPolicy", env, n_steps=8, policy_kwargs={"net_arch": [8]}, device="cpu", seed=0).save(expert_dir / "model.zip")
+    (expert_dir / "config.json").write_text(json.dumps({"kind": "ppo-expert", "config": {
+        "task": "humanoid", "hidden": [8], "total_timesteps": 8, **trained}}))
+    assert policy_env_kwargs("humanoid", expert_dir) == trained
+    expert = load_expert(expert_dir, env)
+    assert expert.obs_dim == OBS_DIM_BEHIND
     policy = ChunkPolicy.bootstrapped(expert.actor, 3, expert.act_low, expert.act_high)
     (tmp_path / "pol").mkdir()
     policy.save(tmp_path / "pol" / "policy.safetensors")
@@ -150,5 +162,5 @@ def test_a_humanoid_bundle_keeps_the_body_its_expert_trained(tmp_path):
     assert main(["export", "--task", "humanoid", "--policy", str(tmp_path / "pol"), "--out", str(tmp_path / "b")]) == 0
     bundle = tmp_path / "moved"
     (tmp_path / "b").rename(bundle)  # no config.json beside it: only the manifest can tell
-    assert json.loads((bundle / "manifest.json").read_text())["env_kwargs"] == {"body": "v1"}
-    assert policy_body(bundle) == "v1" and policy_env_kwargs("humanoid", bundle) == {"body": "v1"}
+    assert json.loads((bundle / "manifest.json").read_text())["env_kwargs"] == trained
+    assert policy_body(bundle) == "v1" and policy_env_kwargs("humanoid", bundle) == trained

@@ -70,7 +70,9 @@ def run_grid_cell(cell: GridCell, root: Path, expert_path: Path) -> list[dict]:
     if not (root / "value" / "fit.json").is_file():
         shutil.rmtree(root / "value", ignore_errors=True)  # an interrupted fit is redone (minutes at most)
         run_fit_value(root / "policy", root / "value", cell.task, None, expert_path, vcfg)
-    env = make_env(cell.task)
+    from chunkrl.runtime.build import policy_env_kwargs
+
+    env = make_env(cell.task, **policy_env_kwargs(cell.task, Path(expert_path)))  # a 65-value expert: its observation
     policy = ChunkPolicy.load(root / "policy")
     vc = ChunkedValue.load(root / "value")
     expert = with_fitted_v_o(load_expert(expert_path, env), root / "value")

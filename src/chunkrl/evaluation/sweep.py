@@ -61,7 +61,9 @@ def run_sweep(args) -> None:
             write_cell(out, done)
             _report(done["name"], done["result"])
     # Action-repeat baseline: the expert queried every H steps, its action held H steps.
-    env = make_env(args.task, env_id=args.env_id)
+    from chunkrl.runtime.build import policy_env_kwargs
+
+    env = make_env(args.task, env_id=args.env_id, **policy_env_kwargs(args.task, Path(expert_path)))
     expert = load_expert(expert_path, env)
     for H in sorted(set(args.H)):
         run_dir = out / f"H{H}-repeat"
