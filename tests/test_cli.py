@@ -283,3 +283,27 @@ def test_the_humanoid_task_rule_flags_match_the_task_and_reach_the_env(tmp_path,
     capsys.readouterr()
     assert main(["evaluate", "--task", "pendulum", "--start", "rest", "--episodes", "1", "--out", str(tmp_path / "p")]) == 2
     assert "--start is a humanoid task rule" in capsys.readouterr().err
+
+
+def test_sweep_and_grid_on_the_humanoid_build_the_env_its_expert_observes(tmp_path):
+    """The shipped humanoid expert observes what its run trained on (the 65-value observation
+    since session 26); sweep's action-repeat baseline and grid's evaluations must build that env,
+    not the task's default (a 60-value env cannot feed a 65-value expert: the load fails)."""
+    import csv
+
+    from chunkrl.cli import main
+    from chunkrl.runtime.build import policy_env_kwargs
+    from chunkrl.shipped import shipped_expert_dir
+
+    kwargs = policy_env_kwargs("humanoid", shipped_expert_dir("humanoid"))
+    tiny = ["--H", "2", "--iterations", "1", "--steps-per-iteration", "60", "--max-updates", "5",
+            "--eval-episodes", "1"]
+    assert main(["sweep", "--task", "humanoid", "--learners", "bc", *tiny, "--final-episodes", "1",
+                 "--out", str(tmp_path / "sweep")]) == 0
+    rows = {r["run"]: r for r in csv.DictReader(open(tmp_path / "sweep" / "results.csv"))}
+    assert set(rows) == {"H2-bc", "H2-repeat"}
+    assert main(["grid", "--tasks", "humanoid", "--rho", "0.3", "--seeds", "0", "--executors", "adaptive", *tiny,
+                 "--value-episodes", "2", "--episodes", "1", "--out", str(tmp_path / "grid")]) == 0
+    grid = list(csv.DictReader(open(tmp_path / "grid" / "grid.csv")))
+    assert {r["task"] for r in grid} == {"humanoid"} and len(grid) == 2
+    assert kwargs.get("observe_behind") is True, "the shipped expert is expected to observe the stone behind"
