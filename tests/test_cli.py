@@ -296,6 +296,7 @@ def test_sweep_and_grid_on_the_humanoid_build_the_env_its_expert_observes(tmp_pa
     from chunkrl.shipped import shipped_expert_dir
 
     kwargs = policy_env_kwargs("humanoid", shipped_expert_dir("humanoid"))
+    assert kwargs.get("observe_behind") is True, "the shipped expert is expected to observe the stone behind"
     tiny = ["--H", "2", "--iterations", "1", "--steps-per-iteration", "60", "--max-updates", "5",
             "--eval-episodes", "1"]
     assert main(["sweep", "--task", "humanoid", "--learners", "bc", *tiny, "--final-episodes", "1",
@@ -306,4 +307,3 @@ def test_sweep_and_grid_on_the_humanoid_build_the_env_its_expert_observes(tmp_pa
                  "--value-episodes", "2", "--episodes", "1", "--out", str(tmp_path / "grid")]) == 0
     grid = list(csv.DictReader(open(tmp_path / "grid" / "grid.csv")))
     assert {r["task"] for r in grid} == {"humanoid"} and len(grid) == 2
-    assert kwargs.get("observe_behind") is True, "the shipped expert is expected to observe the stone behind"
