@@ -103,12 +103,11 @@ def test_bootstrap_refuses_an_actor_it_cannot_copy():
 
 
 def test_bootstrap_from_the_shipped_humanoid_expert_acts_like_it():
-    from chunkrl.envs import make_env
     from chunkrl.experts.expert import load_expert
-    from chunkrl.runtime.build import policy_env_kwargs
+    from chunkrl.runtime.build import make_policy_env
     from chunkrl.shipped import shipped_expert_dir
 
-    env = make_env("humanoid", **policy_env_kwargs("humanoid", shipped_expert_dir("humanoid")))
+    env = make_policy_env("humanoid", shipped_expert_dir("humanoid"))
     ex = load_expert(shipped_expert_dir("humanoid"), env)
     pol = ChunkPolicy.bootstrapped(ex.actor, 6, ex.act_low, ex.act_high)
     obs = np.stack([env.reset(seed=s)[0] for s in range(4)] + [env.step(env.action_space.sample())[0]]).astype(np.float32)

@@ -628,7 +628,7 @@ def test_each_kind_of_policy_gets_the_humanoid_env_it_observes(tmp_path):
 
     from chunkrl.envs.humanoid_stones.task import OBS_DIM, OBS_DIM_BEHIND
     from chunkrl.policies.chunk_policy import ChunkPolicy
-    from chunkrl.runtime.build import policy_env_kwargs, policy_obs_dim
+    from chunkrl.runtime.build import make_policy_env, policy_env_kwargs, policy_obs_dim
 
     for dim, want in ((OBS_DIM, {}), (OBS_DIM_BEHIND, {"observe_behind": True})):
         d = tmp_path / f"chunk{dim}"
@@ -637,6 +637,9 @@ def test_each_kind_of_policy_gets_the_humanoid_env_it_observes(tmp_path):
         assert policy_obs_dim(d) == dim and policy_env_kwargs("humanoid", d) == want
         env = HumanoidStonesEnv(**policy_env_kwargs("humanoid", d))
         assert env.observation_space.shape == (dim,)
+        # make_policy_env (grid, sweep, fit-value, the rho sweep): the same env, other settings on top
+        env = make_policy_env("humanoid", d, curriculum_level=4)
+        assert env.observation_space.shape == (dim,) and env.unwrapped.curriculum_level == 4
         bundle = tmp_path / f"bundle{dim}"
         bundle.mkdir()
         (bundle / "manifest.json").write_text(json.dumps({"obs_dim": dim}))

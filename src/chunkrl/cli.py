@@ -301,13 +301,13 @@ def cmd_plot(args) -> int:
 
 def cmd_quickstart(args) -> int:
     """The README's main job: evaluate the shipped expert, then learn chunk policies."""
-    from chunkrl.envs import make_env, task_spec
+    from chunkrl.envs import task_spec
     from chunkrl.evaluation.evaluate import run_episodes, write_eval
     from chunkrl.experts.expert import load_expert
     from chunkrl.learners.distill import DistillConfig
     from chunkrl.learners.run import run_distill
     from chunkrl.rundir import prepare_out
-    from chunkrl.runtime.build import policy_env_kwargs
+    from chunkrl.runtime.build import make_policy_env
     from chunkrl.runtime.executors import SingleStepExecutor
     from chunkrl.shipped import shipped_expert_dir, shipped_reference
 
@@ -315,7 +315,7 @@ def cmd_quickstart(args) -> int:
     out = Path(args.out)
     prepare_out(out, resume=False)
     expert_dir = shipped_expert_dir(args.task)
-    env = make_env(args.task, **policy_env_kwargs(args.task, expert_dir))
+    env = make_policy_env(args.task, expert_dir)
     reference = shipped_reference(args.task)
     ex = run_episodes(env, SingleStepExecutor(load_expert(expert_dir, env).act), args.episodes, 10_000)
     s = ex.summary(reference)

@@ -51,7 +51,6 @@ class GridCell:
 
 def run_grid_cell(cell: GridCell, root: Path, expert_path: Path) -> list[dict]:
     """The three stages of one cell under ``root``, skipping those already finished."""
-    from chunkrl.envs import make_env
     from chunkrl.evaluation.evaluate import run_episodes
     from chunkrl.experts.expert import load_expert
     from chunkrl.learners.run import run_distill
@@ -70,9 +69,9 @@ def run_grid_cell(cell: GridCell, root: Path, expert_path: Path) -> list[dict]:
     if not (root / "value" / "fit.json").is_file():
         shutil.rmtree(root / "value", ignore_errors=True)  # an interrupted fit is redone (minutes at most)
         run_fit_value(root / "policy", root / "value", cell.task, None, expert_path, vcfg)
-    from chunkrl.runtime.build import policy_env_kwargs
+    from chunkrl.runtime.build import make_policy_env
 
-    env = make_env(cell.task, **policy_env_kwargs(cell.task, Path(expert_path)))  # a 65-value expert: its observation
+    env = make_policy_env(cell.task, Path(expert_path))  # a 65-value expert: its observation
     policy = ChunkPolicy.load(root / "policy")
     vc = ChunkedValue.load(root / "value")
     expert = with_fitted_v_o(load_expert(expert_path, env), root / "value")

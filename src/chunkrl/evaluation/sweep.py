@@ -8,7 +8,6 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from chunkrl.envs import make_env
 from chunkrl.errors import ChunkRLError
 from chunkrl.evaluation.cells import make_cell, run_on_ray, write_cell
 from chunkrl.evaluation.evaluate import run_episodes, write_eval
@@ -61,9 +60,9 @@ def run_sweep(args) -> None:
             write_cell(out, done)
             _report(done["name"], done["result"])
     # Action-repeat baseline: the expert queried every H steps, its action held H steps.
-    from chunkrl.runtime.build import policy_env_kwargs
+    from chunkrl.runtime.build import make_policy_env
 
-    env = make_env(args.task, env_id=args.env_id, **policy_env_kwargs(args.task, Path(expert_path)))
+    env = make_policy_env(args.task, Path(expert_path), env_id=args.env_id)
     expert = load_expert(expert_path, env)
     for H in sorted(set(args.H)):
         run_dir = out / f"H{H}-repeat"

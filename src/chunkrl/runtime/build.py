@@ -47,6 +47,16 @@ def _sb3_obs_shape(zip_path: Path) -> list[int] | None:
     return [int(n) for n in shape] if isinstance(shape, list) else None
 
 
+def make_policy_env(task: str | None, policy: Path | None, *, env_id: str | None = None, **kwargs) -> gym.Env:
+    """The task's env as ``policy`` was trained on it (``policy_env_kwargs``: the humanoid's body
+    and observation), with ``kwargs`` (a level, a render mode) on top. Every command that loads a
+    policy or expert into an env builds it here: grid and sweep once built the task's default env
+    and a 65-value expert failed to load in it."""
+    from chunkrl.envs import make_env
+
+    return make_env(task, env_id=env_id, **{**policy_env_kwargs(task, policy), **kwargs})
+
+
 def policy_env_kwargs(task: str | None, policy: Path | None) -> dict:
     """The task env's settings that give ``policy`` the observation and body it was trained on:
     the humanoid's 65-value observation (the stone behind the target) for a 65-value policy, and

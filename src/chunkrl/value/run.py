@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 
-from chunkrl.envs import make_env
 from chunkrl.errors import ChunkRLError
 from chunkrl.evaluation.evaluate import run_episodes
 from chunkrl.experts.expert import load_expert
@@ -21,10 +20,9 @@ from chunkrl.value.chunked_value import ChunkedValue, ChunkedValueConfig, collec
 def run_fit_value(policy_dir: Path, out: Path, task, env_id, expert_path: Path, cfg: ChunkedValueConfig) -> dict:
     out = Path(out)
     prepare_out(out)
-    from chunkrl.runtime.build import policy_env_kwargs
+    from chunkrl.runtime.build import make_policy_env
 
-    kwargs = policy_env_kwargs(task, policy_dir)  # a 65-value humanoid policy: its observation
-    env = make_env(task, env_id=env_id, **kwargs)
+    env = make_policy_env(task, policy_dir, env_id=env_id)  # a 65-value humanoid policy: its observation
     policy = ChunkPolicy.load(policy_dir)
     expert = load_expert(expert_path, env)
     if not expert.has_value:
@@ -33,7 +31,7 @@ def run_fit_value(policy_dir: Path, out: Path, task, env_id, expert_path: Path, 
         from chunkrl.experts.value_fit import ValueFitConfig, fit_value, save_value
 
         vcfg = ValueFitConfig(gamma=expert.gamma)
-        net = fit_value(expert, make_env(task, env_id=env_id, **kwargs), vcfg, np.random.default_rng(cfg.seed))
+        net = fit_value(expert, make_policy_env(task, policy_dir, env_id=env_id), vcfg, np.random.default_rng(cfg.seed))
         save_value(net, out, expert.obs_dim, vcfg)
         expert = expert.with_critic(net, vcfg.gamma)
     X, Y = collect_targets(env, policy.predict_chunk, expert.gamma, expert.value, cfg.episodes, seed=3_000_000 + cfg.seed,
@@ -68,11 +66,11 @@ def make_adaptive(kind: str, expert, policy: ChunkPolicy, vc: ChunkedValue, rho:
 
 def run_rho_sweep(args) -> list[Path]:
     from chunkrl.cli import _reference_or_none
-    from chunkrl.runtime.build import expert_path_for, policy_env_kwargs
+    from chunkrl.runtime.build import expert_path_for, make_policy_env
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    env = make_env(args.task, env_id=args.env_id, **policy_env_kwargs(args.task, Path(args.policy)))
+    env = make_policy_env(args.task, Path(args.policy), env_id=args.env_id)
     policy = ChunkPolicy.load(Path(args.policy))
     vc = ChunkedValue.load(Path(args.value))
     expert_path = expert_path_for(args, Path(args.policy))
