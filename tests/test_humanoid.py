@@ -637,7 +637,7 @@ def test_each_kind_of_policy_gets_the_humanoid_env_it_observes(tmp_path):
         assert policy_obs_dim(d) == dim and policy_env_kwargs("humanoid", d) == want
         env = HumanoidStonesEnv(**policy_env_kwargs("humanoid", d))
         assert env.observation_space.shape == (dim,)
-        # make_policy_env (grid, sweep, fit-value, the rho sweep): the same env, other settings on top
+        # make_policy_env (grid, sweep, the rho sweep, quickstart): the same env, other settings on top
         env = make_policy_env("humanoid", d, curriculum_level=4)
         assert env.observation_space.shape == (dim,) and env.unwrapped.curriculum_level == 4
         bundle = tmp_path / f"bundle{dim}"

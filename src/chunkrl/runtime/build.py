@@ -49,9 +49,10 @@ def _sb3_obs_shape(zip_path: Path) -> list[int] | None:
 
 def make_policy_env(task: str | None, policy: Path | None, *, env_id: str | None = None, **kwargs) -> gym.Env:
     """The task's env as ``policy`` was trained on it (``policy_env_kwargs``: the humanoid's body
-    and observation), with ``kwargs`` (a level, a render mode) on top. Every command that loads a
-    policy or expert into an env builds it here: grid and sweep once built the task's default env
-    and a 65-value expert failed to load in it."""
+    and observation), with ``kwargs`` (a level, a render mode) on top. A command that loads a
+    policy or expert into one env builds it here (grid and sweep once built the task's default env,
+    and a 65-value expert failed to load in it); one that builds several (an env factory) reads
+    ``policy_env_kwargs`` once instead, since it may load the policy."""
     from chunkrl.envs import make_env
 
     return make_env(task, env_id=env_id, **{**policy_env_kwargs(task, policy), **kwargs})

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from chunkrl.envs import make_env
 from chunkrl.errors import ChunkRLError
 from chunkrl.evaluation.evaluate import run_episodes
 from chunkrl.experts.expert import load_expert
@@ -20,9 +21,11 @@ from chunkrl.value.chunked_value import ChunkedValue, ChunkedValueConfig, collec
 def run_fit_value(policy_dir: Path, out: Path, task, env_id, expert_path: Path, cfg: ChunkedValueConfig) -> dict:
     out = Path(out)
     prepare_out(out)
-    from chunkrl.runtime.build import make_policy_env
+    from chunkrl.runtime.build import policy_env_kwargs
 
-    env = make_policy_env(task, policy_dir, env_id=env_id)  # a 65-value humanoid policy: its observation
+    # a 65-value humanoid policy: its observation; read once for the two envs (it loads the policy)
+    kwargs = policy_env_kwargs(task, policy_dir)
+    env = make_env(task, env_id=env_id, **kwargs)
     policy = ChunkPolicy.load(policy_dir)
     expert = load_expert(expert_path, env)
     if not expert.has_value:
@@ -31,7 +34,7 @@ def run_fit_value(policy_dir: Path, out: Path, task, env_id, expert_path: Path, 
         from chunkrl.experts.value_fit import ValueFitConfig, fit_value, save_value
 
         vcfg = ValueFitConfig(gamma=expert.gamma)
-        net = fit_value(expert, make_policy_env(task, policy_dir, env_id=env_id), vcfg, np.random.default_rng(cfg.seed))
+        net = fit_value(expert, make_env(task, env_id=env_id, **kwargs), vcfg, np.random.default_rng(cfg.seed))
         save_value(net, out, expert.obs_dim, vcfg)
         expert = expert.with_critic(net, vcfg.gamma)
     X, Y = collect_targets(env, policy.predict_chunk, expert.gamma, expert.value, cfg.episodes, seed=3_000_000 + cfg.seed,
