@@ -507,6 +507,8 @@ def test_vec_env_moves_the_stone_slots_like_the_single_env():
     for i in range(11 - stones.BEHIND, 11 - stones.BEHIND + 8):
         m = t.stone_mocap[i % 8]
         np.testing.assert_array_equal(ph.control[:, :, nu + 3 * m:nu + 3 * m + 3], np.repeat(t.stone_pos[:, i, None], 4, 1))
+        q = nu + 3 * nm + 4 * m  # the slot's quaternion follows the pose block
+        np.testing.assert_array_equal(ph.control[:, :, q:q + 4], np.repeat(t.stone_quat[:, i, None], 4, 1))
     assert len(a) > 10
 
 
@@ -619,6 +621,30 @@ def test_layouts_from_a_cell_distribution_and_bad_distributions():
     for bad in (np.ones((3, 3)), -p, np.zeros_like(p), np.full_like(p, np.nan)):
         with pytest.raises(ValueError):
             stones.make_layout(1, np.random.default_rng(0), cell_probs=bad)
+
+
+def test_layout_bins_are_the_per_dimension_draws_of_earlier_sessions():
+    """One seed, one layout, across sessions: make_layout draws all five dimensions' bins at once,
+    and they must be the numbers the per-dimension draws gave (the committed evaluations' seeds
+    name those layouts), leaving the generator where those left it."""
+    c, n = stones.GRID // 2, stones.N_STONES
+    for seed in range(40):
+        for level in range(stones.MAX_LEVEL + 1):
+            rng, ref = np.random.default_rng(seed), np.random.default_rng(seed)
+            lay = stones.make_layout(level, rng)
+            lv = np.where(np.arange(1, n) < stones.N_FLAT, 0, level)
+            k_yaw, k_pitch, k_r, k_tx, k_ty = (ref.integers(c - lv, c + lv + 1) for _ in stones.DIMENSIONS)
+            cells = np.where(np.arange(1, n) < stones.N_FLAT, -1, k_yaw * stones.GRID + k_pitch)
+            np.testing.assert_array_equal(lay.cell[1:], cells)
+            tilt = np.deg2rad(np.stack([k_tx, k_ty], axis=1) * 4.0 - 20.0)  # bins of 4 deg over -20..20
+            np.testing.assert_allclose(lay.tilt[1:], tilt, atol=1e-12)
+            # the lateral and vertical offsets are never clamped: r cos(pitch) sin(yaw -+ 20 deg), r sin(pitch)
+            r, pitch = 0.65 + 0.015 * k_r, np.deg2rad(k_pitch * 8.0 - 40.0)
+            side = np.where(np.arange(1, n) % 2 == 1, -1.0, 1.0)
+            direction = np.deg2rad(k_yaw * 4.0 - 20.0 + 20.0 * side)
+            np.testing.assert_allclose(np.diff(lay.top[:, 1]), r * np.cos(pitch) * np.sin(direction), atol=1e-9)
+            np.testing.assert_allclose(np.diff(lay.top[:, 2]), r * np.sin(pitch), atol=1e-9)
+            assert rng.random() == ref.random()
 
 
 def test_each_kind_of_policy_gets_the_humanoid_env_it_observes(tmp_path):

@@ -25,6 +25,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 from mujoco import rollout
+from numba import njit
 
 from chunkrl.envs.humanoid_stones.stones import N_SLOTS, STONE_HALF
 
@@ -50,16 +51,16 @@ def hinge_joints(model: mujoco.MjModel) -> list[int]:
 def lowest_point(model: mujoco.MjModel, data: mujoco.MjData, geoms) -> float:
     """The lowest world z of the capsules and spheres ``geoms`` in ``data``'s pose (its geom frames:
     after mj_kinematics or mj_forward)."""
-    low = np.inf
-    for g in geoms:
-        kind, r = model.geom_type[g], model.geom_size[g, 0]
-        if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:  # the lower end of its axis, less the radius
-            low = min(low, data.geom_xpos[g, 2] - abs(data.geom_xmat[g, 8]) * model.geom_size[g, 1] - r)
-        elif kind == mujoco.mjtGeom.mjGEOM_SPHERE:
-            low = min(low, data.geom_xpos[g, 2] - r)
-        else:
-            raise ValueError(f"geom {g}: lowest_point takes capsules and spheres, not type {int(kind)}")
-    return float(low)
+    geoms = np.asarray(geoms, np.int64).reshape(-1)
+    kind = model.geom_type[geoms]
+    capsule, sphere = kind == mujoco.mjtGeom.mjGEOM_CAPSULE, kind == mujoco.mjtGeom.mjGEOM_SPHERE
+    if not np.all(capsule | sphere):
+        g = geoms[~(capsule | sphere)][0]
+        raise ValueError(f"geom {g}: lowest_point takes capsules and spheres, not type {int(model.geom_type[g])}")
+    size = model.geom_size[geoms]
+    # a capsule's lowest point: the lower end of its axis (half length size[1] along the frame's z), less the radius
+    half = np.where(capsule, np.abs(data.geom_xmat[geoms, 8]) * size[:, 1], 0.0)
+    return float(np.min(data.geom_xpos[geoms, 2] - half - size[:, 0], initial=np.inf))
 
 
 def sensor_contacts(n_slots: int) -> slice:
@@ -98,6 +99,40 @@ def load_model(xml_path, n_slots: int = N_SLOTS, sensors: bool = True) -> mujoco
     if sensors:
         assert model.nsensordata == sensor_contacts(n_slots).stop, "sensor layout constants out of step"
     return model
+
+
+@njit(cache=True)
+def _take_last(out_state, out_sensor, qv0, nv, dt, state, sensordata, warmstart, complete):
+    """After a rollout of (n, SUBSTEPS, .) states and sensor readings: each row's last state and
+    sensors, its solver guess (the last substep's velocity change / dt, see the module
+    docstring) and whether the clock advanced by all substeps, in place. Compiled: as numpy
+    code on the (100, 4, 62) arrays it was ~60 us per batched step, ~0.8 % of it
+    (benchmarks/humanoid_vec_env.py, session 28)."""
+    last = out_state.shape[1] - 1
+    for i in range(out_state.shape[0]):
+        # Rollout stops a trajectory at its first warning (and BADQACC resets time to 0),
+        # so a step that did not advance the clock by SUBSTEPS dt did not simulate normally.
+        complete[i] = abs(out_state[i, last, 0] - (state[i, 0] + (last + 1) * dt)) < 0.5 * dt
+        for j in range(nv):
+            warmstart[i, j] = (out_state[i, last, qv0 + j] - out_state[i, last - 1, qv0 + j]) / dt
+        for j in range(out_state.shape[2]):
+            state[i, j] = out_state[i, last, j]
+        for j in range(out_sensor.shape[2]):
+            sensordata[i, j] = out_sensor[i, last, j]
+
+
+@njit(cache=True)
+def _set_mocap(control, rows, mocap, pos, quat, nu, nmocap):
+    """control[rows[j], every substep] := mocap body mocap[j] at pos[j], quat[j] (the CONTROL
+    layout: ctrl (nu), then every mocap_pos (3 nmocap), then every mocap_quat). Compiled: as 7
+    numpy scatters it was ~45 us per batched step with arrivals, ~0.6 % of it (session 28)."""
+    for r in range(len(rows)):
+        i, m = rows[r], mocap[r]
+        for s in range(control.shape[1]):
+            for k in range(3):
+                control[i, s, nu + 3 * m + k] = pos[r, k]
+            for k in range(4):
+                control[i, s, nu + 3 * nmocap + 4 * m + k] = quat[r, k]
 
 
 class BatchPhysics:
@@ -153,17 +188,11 @@ class BatchPhysics:
             raise ValueError("stepping in a given MjData needs n = 1")
         datas = self._datas if data is None else [data]
         self.control[:, :, :self.nu] = actions[:, None, :]
-        t0 = self.time.copy()
         self._rollout.rollout(self._models, datas, self.state, self.control, control_spec=CONTROL,
                               skip_checks=True, nstep=SUBSTEPS, initial_warmstart=self.warmstart,
                               state=self._out_state, sensordata=self._out_sensor, chunk_size=self.chunk)
-        qv = self._out_state[:, :, self._qvel]
-        self.warmstart[:] = (qv[:, -1] - qv[:, -2]) / self._dt
-        self.state[:] = self._out_state[:, -1]
-        self.sensordata[:] = self._out_sensor[:, -1]
-        # Rollout stops a trajectory at its first warning (and BADQACC resets time to 0),
-        # so a step that did not advance the clock by SUBSTEPS dt did not simulate normally.
-        self.complete = np.abs(self.time - (t0 + SUBSTEPS * self._dt)) < 0.5 * self._dt
+        _take_last(self._out_state, self._out_sensor, 1 + self.nq, self.nv, self._dt, self.state, self.sensordata,
+                   self.warmstart, self.complete)
 
     def set_mocap(self, rows: np.ndarray, mocap: np.ndarray, pos: np.ndarray, quat: np.ndarray,
                   data: mujoco.MjData | None = None) -> None:
@@ -172,11 +201,10 @@ class BatchPhysics:
         ``data`` (n = 1 only): the MjData stepped by :meth:`step`, which is the source of the
         row's controls at each single-env step, so it is moved too.
         """
-        nu, nm = self.nu, self.model.nmocap
-        for k in range(3):
-            self.control[rows, :, nu + 3 * mocap + k] = pos[:, None, k]
-        for k in range(4):
-            self.control[rows, :, nu + 3 * nm + 4 * mocap + k] = quat[:, None, k]
+        rows = np.ascontiguousarray(rows, np.int64).reshape(-1)
+        mocap_rows = np.ascontiguousarray(np.broadcast_to(mocap, rows.shape), np.int64)
+        _set_mocap(self.control, rows, mocap_rows, np.ascontiguousarray(pos, np.float64).reshape(-1, 3),
+                   np.ascontiguousarray(quat, np.float64).reshape(-1, 4), self.nu, self.model.nmocap)
         if data is not None:
             if self.n != 1:
                 raise ValueError("moving stones in a given MjData needs n = 1")

@@ -57,10 +57,13 @@ class StoneLayout:
     """(N,) yaw bin x GRID + pitch bin each stone was drawn from; -1 for the flat start."""
 
 
-def _bins(level: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Per entry, a bin index from the central 2*level+1 of GRID evenly spaced bins."""
-    c = GRID // 2
-    return rng.integers(c - level, c + level + 1)
+def _bins(level: np.ndarray, rng: np.random.Generator, dims: int) -> np.ndarray:
+    """(dims, len(level)): per entry of each dimension, a bin index from the central 2*level+1 of
+    GRID evenly spaced bins. One draw for all dimensions: the same numbers as ``dims`` draws of
+    one dimension each, in order (numpy fills the array row by row from one stream; checked
+    on 18,000 seeds x levels, session 28), at half the time, ~35 us of a ~400 us reset."""
+    low = np.broadcast_to(GRID // 2 - level, (dims, len(level)))
+    return rng.integers(low, low + 2 * level + 1)
 
 
 def check_cell_probs(cell_probs) -> np.ndarray:
@@ -96,7 +99,7 @@ def make_layout(level: int, rng: np.random.Generator, n: int = N_STONES, cell_pr
                          f"1 <= n_flat < {n} (got {n_flat})")
     idx = np.arange(1, n)
     lv = np.where(idx < n_flat, 0, level)  # the first stones are flat
-    k = [_bins(lv, rng) for _ in DIMENSIONS]
+    k = list(_bins(lv, rng, len(DIMENSIONS)))
     k = [np.full_like(b, GRID // 2) if name in fixed else b for b, name in zip(k, DIMENSIONS)]
     k_yaw, k_pitch, k_r, k_tx, k_ty = k
     if cell_probs is not None:

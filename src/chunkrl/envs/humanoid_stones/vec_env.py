@@ -25,6 +25,19 @@ from chunkrl.envs.humanoid_stones.task import TERMS, StonesTask
 from chunkrl.envs.humanoid_stones.visited import VisitedStarts, VisitedStartsConfig
 
 
+def _infos(columns: list[list[float]], stones: list[int]) -> list[dict]:
+    """Per env {"reward_terms": {term: value} in TERMS order, "stones_reached": k} from the terms'
+    columns. Written out, not ``dict(zip(TERMS, row))``: ~40 % less time, which is ~1 % of a
+    100-env step (benchmarks/humanoid_vec_env.py, session 28)."""
+    return [{"reward_terms": {"progress": p, "energy": e, "step_bonus": b, "target_bonus": t, "speed": v, "tall": h,
+                              "posture": o, "joints": j}, "stones_reached": k}
+            for p, e, b, t, v, h, o, j, k in zip(*columns, stones, strict=True)]
+
+
+assert TERMS == ("progress", "energy", "step_bonus", "target_bonus", "speed", "tall", "posture", "joints"), \
+    "_infos writes the terms out in TERMS order"
+
+
 class HumanoidStonesVecEnv(VecEnv):
     def __init__(self, num_envs: int, seed: int = 0, curriculum_level: int = 0, threads: int = 2,
                  stall_steps: int | None = None, n_slots: int = N_SLOTS, observe_behind: bool = False,
@@ -76,9 +89,7 @@ class HumanoidStonesVecEnv(VecEnv):
         dones = fell | truncated
         if self.visited is not None:  # after step_outputs: the stone slots already moved for the new target
             self.visited.offer(self.physics, self.task, np.flatnonzero((self.task.target != target) & ~dones))
-        per_env_terms = terms.tolist()
-        stones = (self.task.target - 1).tolist()
-        infos = [{"reward_terms": dict(zip(TERMS, r)), "stones_reached": k} for r, k in zip(per_env_terms, stones)]
+        infos = _infos(terms.T.tolist(), (self.task.target - 1).tolist())
         for i in np.flatnonzero(dones):
             infos[i]["terminal_observation"] = obs[i].copy()
             infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not fell[i])
