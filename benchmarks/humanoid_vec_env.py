@@ -1,23 +1,33 @@
 """Batched humanoid control steps/s against the raw physics limit, in alternating blocks of one run.
 
-Every control step is run four times from the same states with the same actions:
+Every control step is run five times from the same states with the same actions:
   * ``env``: HumanoidStonesVecEnv.step — physics plus sensors, observations, rewards, infos
-    and resets (what PPO pays);
+    and resets (what PPO pays) — the block's steps back to back, as the raw runners step;
+  * ``env, policy between``: the same env class driven by the policy (or the random torques),
+    whose forward pass runs, untimed, between its steps (how PPO collects);
   * ``rollout``: the bare model (humanoid.xml and its stone slots, none of the task's sensors) stepped 4
     substeps by mujoco.rollout on the same native pool of ``--threads`` threads;
   * ``mj_step``: the bare model in N MjData stepped by ``mj_step`` from ``--threads``
     Python threads (what the env used before the rollout); the states are loaded untimed;
   * ``sensors`` (diagnostic): the env's own model, its task sensors included, by rollout.
-The env runs a block of ``--block`` steps, recording each step's starting states; then each
-raw runner replays the block's steps back to back from those states, so all follow the
-env's trajectories, resets included (checked: the rollout replay ends in the env's states
-exactly). Why blocks: this machine's speed drifts by up to ~25 % over seconds (the same
-150 steps timed at 10k-16k control steps/s in one process), which made ratios of runs
-timed one after the other unreliable; within a block of ~0.1 s the drift is small, and
-the raw runs still step back to back (interleaving single steps left the raw runners'
-thread pools cold and made raw look ~25 % slower than it is).
+The policy-driven env runs a block of ``--block`` steps, recording each step's starting states
+and actions; then a second env of the same seed steps the block's actions back to back (its
+observations are checked equal: one seed, one trajectory), and each raw runner replays the
+block's steps back to back from those states, so all follow the same trajectories, resets
+included (checked: the rollout replay ends in the env's states exactly). Why blocks: this
+machine's speed drifts by up to ~25 % over seconds (the same 150 steps timed at 10k-16k
+control steps/s in one process), which made ratios of runs timed one after the other
+unreliable; within a block of ~0.1 s the drift is small, and the raw runs still step back to
+back (interleaving single steps left the raw runners' thread pools cold and made raw look
+~25 % slower than it is).
 
-Prints the ratio env / max(rollout, mj_step) (goal >= 0.8), and env / sensors.
+Why the env is also timed back to back (session 28): the policy's forward pass between steps
+(~2.7 ms per 100-env step, untimed) leaves the caches cold for the next physics call, so the
+same rollout ran ~9 % slower inside the policy loop than in the back-to-back raw replays
+(physics share 0.90: 16.2k against 17.8k control steps/s of the same model); the env's own cost
+is measured like the raw limit's, and the policy-driven figure is printed beside it.
+
+Prints the ratio env / max(rollout, mj_step) (goal >= 0.8), the policy-driven env's, and env / sensors.
 Run: python benchmarks/humanoid_vec_env.py [--envs 100] [--policy ZIP]
 """
 
@@ -111,7 +121,8 @@ def main():
     n, rng = args.envs, np.random.default_rng(0)
     # the observation the policy reads (a 65-value policy: the stone behind the target too)
     kw = policy_env_kwargs("humanoid", Path(args.policy)) if args.policy else {}
-    venv = HumanoidStonesVecEnv(n, threads=args.threads, curriculum_level=5, **kw)
+    venv = HumanoidStonesVecEnv(n, threads=args.threads, curriculum_level=5, **kw)  # driven by the policy
+    back = HumanoidStonesVecEnv(n, threads=args.threads, curriculum_level=5, **kw)  # its actions, back to back
     other = None
     if args.compare_slots:
         other = HumanoidStonesVecEnv(n, threads=args.threads, curriculum_level=5, n_slots=args.compare_slots, **kw)
@@ -134,11 +145,12 @@ def main():
     raws = {"rollout": RawRollout(bare, n, args.threads, ph.chunk, nstate),
             "mj_step": RawMjStep(bare, n, args.threads),
             "sensors": RawRollout(venv.model, n, args.threads, ph.chunk, nstate)}
-    seconds = {k: 0.0 for k in ("env", *raws, "other")}
-    venv.physics_seconds, resets = 0.0, 0
+    seconds = {k: 0.0 for k in ("env", "env_policy", *raws, "other")}
+    venv.physics_seconds, back.physics_seconds, resets = 0.0, 0.0, 0
     obs = venv.reset()
+    assert np.array_equal(back.reset(), obs)
     for block in range(0, args.steps, args.block):
-        starts = []  # each step's pre-step states and controls, for the raw replays
+        starts = []  # each step's pre-step states and controls, for the replays
         for t in range(block, min(block + args.block, args.steps)):
             if policy is not None:  # untimed: the policy's forward pass is not the env's cost
                 a = np.clip(policy.predict(obs, deterministic=True)[0], -1, 1)
@@ -149,9 +161,14 @@ def main():
             starts.append((ph.state.copy(), ph.warmstart.copy(), ctrl))
             t0 = time.perf_counter()
             obs, _, dones, _ = venv.step(a)
-            seconds["env"] += time.perf_counter() - t0
+            seconds["env_policy"] += time.perf_counter() - t0
             resets += int(dones.sum())
             starts[-1] += (ph.state.copy(), dones, a, obs.copy())
+        for *_, a, obs_env in starts:  # the same env class on the block's actions, back to back
+            t0 = time.perf_counter()
+            obs_back = back.step(a)[0]
+            seconds["env"] += time.perf_counter() - t0
+            assert np.array_equal(obs_back, obs_env), "the back-to-back env left the policy-driven one's trajectory"
         if other is not None:  # the same steps in the other slot count: the same trajectories, bit for bit
             for *_, a, obs_env in starts:
                 t0 = time.perf_counter()
@@ -169,9 +186,12 @@ def main():
           f"{rate['rollout']:,.0f} / mj_step threads {rate['mj_step']:,.0f} control steps/s "
           f"({raw * SUBSTEPS:,.0f} physics steps/s at best); batched env {rate['env']:,.0f} control steps/s; "
           f"ratio {rate['env'] / raw:.2f} against the faster raw (goal >= 0.8)")
+    print(f"  policy-driven env (its forward pass untimed between steps, as PPO collects): {rate['env_policy']:,.0f} "
+          f"control steps/s, ratio {rate['env_policy'] / raw:.2f}")
     print(f"  against the env's own model (its task sensors included) rolled out bare, {rate['sensors']:,.0f} "
           f"control steps/s: ratio {rate['env'] / rate['sensors']:.2f}")
-    print(f"  physics share of the batched env's step time: {venv.physics_seconds / seconds['env']:.2f}; "
+    print(f"  physics share of the batched env's step time: {back.physics_seconds / seconds['env']:.2f} back to back, "
+          f"{venv.physics_seconds / seconds['env_policy']:.2f} policy-driven; "
           f"actions: {'policy ' + args.policy if args.policy else 'random'}, "
           f"one reset per {args.steps * n / max(resets, 1):.0f} env steps")
     print(f"  machine: {cpu_model()}, {os.cpu_count()} cores (speeds differ by CPU: compare ratios, not rates)")
