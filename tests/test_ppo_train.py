@@ -387,6 +387,14 @@ def test_ship_run_makes_a_smaller_expert_dir_that_acts_like_the_checkpoint(tmp_p
     shipped = json.loads((dest / "shipped.json").read_text())
     assert shipped["timesteps"] == 2048 and shipped["finished"] is False and shipped["train_segments_wall_s"] > 0
     assert (dest / "model.zip").stat().st_size < 0.8 * (run / "model.zip").stat().st_size  # no Adam moments
+    # The training log ships gzipped and reads back as the run's own history.
+    from chunkrl.evaluation.plots import read_train_log
+
+    assert not (dest / "train_log.jsonl").exists() and (dest / "train_log.jsonl.gz").is_file()
+    assert read_train_log(dest) == read_train_log(run) and len(read_train_log(run)) > 0
+    from chunkrl.evaluation.plots import plot_training
+
+    assert plot_training(dest, tmp_path / "shipped.png").stat().st_size > 0
     env = make_env("pendulum")
     a, b = load_expert(run, env), load_expert(dest, env)
     obs = np.random.default_rng(0).uniform(-1, 1, (32, env.observation_space.shape[0])).astype(np.float32)

@@ -210,12 +210,27 @@ def plot_rate_tradeoff(rho_dirs: list[Path], out: Path, sweep: Path | None = Non
     return _save(fig, Path(out))
 
 
+def train_log_path(run: Path) -> Path | None:
+    """A run's ``train_log.jsonl``, or a shipped expert's ``train_log.jsonl.gz``; None if neither."""
+    for name in ("train_log.jsonl", "train_log.jsonl.gz"):
+        if (Path(run) / name).is_file():
+            return Path(run) / name
+    return None
+
+
 def read_train_log(run: Path) -> list[dict]:
-    """A train-expert run's ``train_log.jsonl`` as one history: after a kill the run resumes
-    from its last checkpoint and logs those steps again, so a record whose step count goes
-    back supersedes the earlier records from that step on."""
+    """A train-expert run's ``train_log.jsonl`` (or a shipped expert's gzipped copy) as one
+    history: after a kill the run resumes from its last checkpoint and logs those steps
+    again, so a record whose step count goes back supersedes the earlier records from that
+    step on."""
+    import gzip
+
+    path = train_log_path(run)
+    if path is None:
+        raise FileNotFoundError(f"{run} holds no train_log.jsonl")
+    text = gzip.decompress(path.read_bytes()).decode() if path.suffix == ".gz" else path.read_text()
     records: list[dict] = []
-    for line in (Path(run) / "train_log.jsonl").read_text().splitlines():
+    for line in text.splitlines():
         if not line.strip():
             continue
         rec = json.loads(line)
@@ -245,8 +260,8 @@ def finished_history(run: Path) -> tuple[list[dict], list[int]]:
     from chunkrl.errors import ChunkRLError
 
     run = Path(run)
-    if not (run / "train_log.jsonl").is_file():
-        raise ChunkRLError(f"{run} holds no train_log.jsonl (not a train-expert run)")
+    if train_log_path(run) is None:
+        raise ChunkRLError(f"{run} holds no train_log.jsonl (not a train-expert run or shipped expert)")
     every = read_train_log(run)
     kept = [(r, lv) for r, lv in zip(every, curriculum_levels(every)) if r.get("ep_rew_mean") is not None]
     if not kept:

@@ -649,9 +649,9 @@ def ship_run(run: Path, dest: Path, episodes: int) -> dict:
 
     ``dest`` gets the policy as ``model.zip`` without the optimiser's moments (a third of
     the checkpoint's size: inference never needs them), the actor and critic safetensors,
-    the run's config and curriculum state, ``reference.json`` from a fresh evaluation
-    (``episodes`` episodes of the expert and of uniform random actions) and
-    ``shipped.json`` saying which checkpoint this is and whether the run had finished. It
+    the run's config and curriculum state, its training log gzipped (``train_log.jsonl.gz``),
+    ``reference.json`` from a fresh evaluation (``episodes`` episodes of the expert and of
+    uniform random actions) and ``shipped.json`` saying which checkpoint this is and whether the run had finished. It
     is built beside ``dest`` and swapped in whole, so a failure leaves the old one.
     """
     import shutil
@@ -671,9 +671,13 @@ def ship_run(run: Path, dest: Path, episodes: int) -> dict:
     with atomic_dir(dest) as tmp:
         model.save(tmp / "model.zip")
         export_networks(model, tmp, cfg)
-        for name in ("config.json", "curriculum.json", "train_log.jsonl"):
+        for name in ("config.json", "curriculum.json"):
             if (run / name).is_file():
                 shutil.copy2(run / name, tmp / name)
+        if (run / "train_log.jsonl").is_file():
+            # Gzipped: the humanoid's log is 3.1 MB of JSON (0.68 MB compressed), and every
+            # re-ship commits a new copy; read_train_log reads either form.
+            _gzip_copy(run / "train_log.jsonl", tmp / "train_log.jsonl.gz")
         ref = write_reference(tmp, cfg.task, episodes, env_kwargs=cfg.env_kwargs())
         log = [json.loads(x) for x in (run / "train_log.jsonl").read_text().splitlines()] \
             if (run / "train_log.jsonl").is_file() else []
@@ -724,6 +728,15 @@ def widen_observation(ckpt: Path, space) -> None:
     tmp = ckpt.with_name(ckpt.stem + ".tmp.zip")
     save_to_zip_file(tmp, data=data, params=params, pytorch_variables=variables)
     os.replace(tmp, ckpt)
+
+
+def _gzip_copy(src: Path, dest: Path) -> None:
+    """``src`` gzipped to ``dest`` with no timestamp in the header, so one log ships as one blob."""
+    import gzip
+    import shutil
+
+    with open(src, "rb") as f, open(dest, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as g:
+        shutil.copyfileobj(f, g)
 
 
 def _segments_wall(log: list[dict]) -> float:
