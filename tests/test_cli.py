@@ -75,6 +75,8 @@ def test_evaluate_shipped_expert_writes_eval_json(tmp_path):
                 "normalized_stderr", "queries", "chunk_usage", "control_hz"):
         assert key in ev
     assert ev["episodes"] == 4 and ev["mean_length"] == 200.0
+    assert len(ev["episode_returns"]) == 4 and ev["episode_lengths"] == [200] * 4
+    assert np.mean(ev["episode_returns"]) == pytest.approx(ev["mean"])
     assert set(ev["percentiles"]) == {"25", "50", "75"}
     assert ev["normalization"]["reference_policy"] == "uniform random actions"
     assert ev["control_hz"] == pytest.approx(20.0) and ev["chunk_usage"] == 0.0

@@ -119,7 +119,11 @@ def cmd_evaluate(args) -> int:
     result = run_episodes(env, executor, args.episodes, args.seed)
     reference = _reference_or_none(args.task, desc.get("expert"))
     summary = result.summary(reference)
-    extra = {"task": args.task, "env_id": args.env_id, "seed": args.seed, **desc}
+    extra = {"task": args.task, "env_id": args.env_id, "seed": args.seed, **desc,
+             # Episode i has seed + i, so two policies evaluated on one seed can be compared
+             # episode by episode (a paired standard error) from these.
+             "episode_returns": result.returns.tolist(),
+             "episode_lengths": [e.length for e in result.episodes]}
     if args.level is not None:
         extra["curriculum_level"] = args.level  # the normalisation's reference is at the hardest level
     if args.task == "humanoid":
