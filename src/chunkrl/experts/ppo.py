@@ -651,8 +651,9 @@ def ship_run(run: Path, dest: Path, episodes: int) -> dict:
     the checkpoint's size: inference never needs them), the actor and critic safetensors,
     the run's config and curriculum state, its training log gzipped (``train_log.jsonl.gz``),
     ``reference.json`` from a fresh evaluation (``episodes`` episodes of the expert and of
-    uniform random actions) and ``shipped.json`` saying which checkpoint this is and whether the run had finished. It
-    is built beside ``dest`` and swapped in whole, so a failure leaves the old one.
+    uniform random actions) and ``shipped.json`` saying which checkpoint this is and whether
+    the run had finished. It is built beside ``dest`` and swapped in whole, so a failure
+    leaves the old one.
     """
     import shutil
 
@@ -675,7 +676,7 @@ def ship_run(run: Path, dest: Path, episodes: int) -> dict:
             if (run / name).is_file():
                 shutil.copy2(run / name, tmp / name)
         if (run / "train_log.jsonl").is_file():
-            # Gzipped: the humanoid's log is 3.1 MB of JSON (0.68 MB compressed), and every
+            # Gzipped: the humanoid's log is 3.1 MB of JSON (0.67-0.74 MB compressed), and every
             # re-ship commits a new copy; read_train_log reads either form.
             _gzip_copy(run / "train_log.jsonl", tmp / "train_log.jsonl.gz")
         ref = write_reference(tmp, cfg.task, episodes, env_kwargs=cfg.env_kwargs())
