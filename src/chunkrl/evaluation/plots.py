@@ -210,14 +210,6 @@ def plot_rate_tradeoff(rho_dirs: list[Path], out: Path, sweep: Path | None = Non
     return _save(fig, Path(out))
 
 
-def train_log_path(run: Path) -> Path | None:
-    """A run's ``train_log.jsonl``, or a shipped expert's ``train_log.jsonl.gz``; None if neither."""
-    for name in ("train_log.jsonl", "train_log.jsonl.gz"):
-        if (Path(run) / name).is_file():
-            return Path(run) / name
-    return None
-
-
 def read_train_log(run: Path) -> list[dict]:
     """A train-expert run's ``train_log.jsonl`` (or a shipped expert's gzipped copy) as one
     history: after a kill the run resumes from its last checkpoint and logs those steps
@@ -225,10 +217,15 @@ def read_train_log(run: Path) -> list[dict]:
     step on."""
     import gzip
 
-    path = train_log_path(run)
-    if path is None:
-        raise FileNotFoundError(f"{run} holds no train_log.jsonl")
-    text = gzip.decompress(path.read_bytes()).decode() if path.suffix == ".gz" else path.read_text()
+    from chunkrl.errors import ChunkRLError
+
+    run = Path(run)
+    if (run / "train_log.jsonl").is_file():
+        text = (run / "train_log.jsonl").read_text()
+    elif (run / "train_log.jsonl.gz").is_file():
+        text = gzip.decompress((run / "train_log.jsonl.gz").read_bytes()).decode()
+    else:
+        raise ChunkRLError(f"{run} holds no train_log.jsonl (not a train-expert run or shipped expert)")
     records: list[dict] = []
     for line in text.splitlines():
         if not line.strip():
@@ -260,9 +257,7 @@ def finished_history(run: Path) -> tuple[list[dict], list[int]]:
     from chunkrl.errors import ChunkRLError
 
     run = Path(run)
-    if train_log_path(run) is None:
-        raise ChunkRLError(f"{run} holds no train_log.jsonl (not a train-expert run or shipped expert)")
-    every = read_train_log(run)
+    every = read_train_log(run)  # a one-line error where there is no log
     kept = [(r, lv) for r, lv in zip(every, curriculum_levels(every)) if r.get("ep_rew_mean") is not None]
     if not kept:
         raise ChunkRLError(f"{run}/train_log.jsonl has no finished episodes yet")

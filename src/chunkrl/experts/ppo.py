@@ -655,6 +655,7 @@ def ship_run(run: Path, dest: Path, episodes: int) -> dict:
     the run had finished. It is built beside ``dest`` and swapped in whole, so a failure
     leaves the old one.
     """
+    import gzip
     import shutil
 
     from stable_baselines3 import PPO
@@ -675,13 +676,14 @@ def ship_run(run: Path, dest: Path, episodes: int) -> dict:
         for name in ("config.json", "curriculum.json"):
             if (run / name).is_file():
                 shutil.copy2(run / name, tmp / name)
-        if (run / "train_log.jsonl").is_file():
-            # Gzipped: the humanoid's log is 3.1 MB of JSON (0.67-0.74 MB compressed), and every
-            # re-ship commits a new copy; read_train_log reads either form.
-            _gzip_copy(run / "train_log.jsonl", tmp / "train_log.jsonl.gz")
+        raw = (run / "train_log.jsonl").read_bytes() if (run / "train_log.jsonl").is_file() else b""
+        if raw:
+            # Gzipped (no header timestamp, so one log is one blob): the humanoid's log is
+            # 3.1 MB of JSON (0.67-0.74 MB compressed), and every re-ship commits a new copy;
+            # read_train_log reads either form.
+            (tmp / "train_log.jsonl.gz").write_bytes(gzip.compress(raw, mtime=0))
         ref = write_reference(tmp, cfg.task, episodes, env_kwargs=cfg.env_kwargs())
-        log = [json.loads(x) for x in (run / "train_log.jsonl").read_text().splitlines()] \
-            if (run / "train_log.jsonl").is_file() else []
+        log = [json.loads(x) for x in raw.decode().splitlines() if x.strip()]
         level = json.loads((run / "curriculum.json").read_text())["level"] if (run / "curriculum.json").is_file() else None
         atomic_write_json(tmp / "shipped.json", {
             "from_run": str(run), "timesteps": int(model.num_timesteps),
@@ -729,15 +731,6 @@ def widen_observation(ckpt: Path, space) -> None:
     tmp = ckpt.with_name(ckpt.stem + ".tmp.zip")
     save_to_zip_file(tmp, data=data, params=params, pytorch_variables=variables)
     os.replace(tmp, ckpt)
-
-
-def _gzip_copy(src: Path, dest: Path) -> None:
-    """``src`` gzipped to ``dest`` with no timestamp in the header, so one log ships as one blob."""
-    import gzip
-    import shutil
-
-    with open(src, "rb") as f, open(dest, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as g:
-        shutil.copyfileobj(f, g)
 
 
 def _segments_wall(log: list[dict]) -> float:
