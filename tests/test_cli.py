@@ -85,6 +85,33 @@ def test_evaluate_shipped_expert_writes_eval_json(tmp_path):
     assert ev["normalized_mean"] == pytest.approx((ev["mean"] - n["reference_return"]) / (n["expert_return"] - n["reference_return"]))
 
 
+def test_compare_pairs_two_evaluations_episode_by_episode_and_refuses_other_episodes(tmp_path, capsys):
+    ev = {}
+    for name, extra in (("single", []), ("repeat", ["--executor", "repeat", "--H", "4"]),
+                        ("other-seed", ["--seed", "500"])):
+        assert main(["evaluate", "--task", "pendulum", "--episodes", "5", "--out", str(tmp_path / name), *extra]) == 0
+        ev[name] = json.loads((tmp_path / name / "eval.json").read_text())
+    out = tmp_path / "cmp.json"
+    assert main(["compare", "--before", str(tmp_path / "single"), "--after", str(tmp_path / "repeat" / "eval.json"),
+                 "--out", str(out)]) == 0
+    c = json.loads(out.read_text())
+    d = np.subtract(ev["repeat"]["episode_returns"], ev["single"]["episode_returns"])
+    assert c["episodes"] == 5 and c["diff_mean"] == pytest.approx(ev["repeat"]["mean"] - ev["single"]["mean"])
+    assert c["diff_stderr"] == pytest.approx(d.std(ddof=1) / np.sqrt(5))
+    assert c["unpaired_diff_stderr"] == pytest.approx(np.hypot(ev["single"]["stderr"], ev["repeat"]["stderr"]))
+    assert f"{c['diff_mean']:+.2f}" in capsys.readouterr().out
+    # Another seed is other episodes; an eval.json from before episode returns were kept cannot pair.
+    assert main(["compare", "--before", str(tmp_path / "single"), "--after", str(tmp_path / "other-seed")]) == 2
+    assert "seed 10000 vs 500" in capsys.readouterr().err
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "eval.json").write_text(json.dumps({k: v for k, v in ev["single"].items() if k != "episode_returns"}))
+    assert main(["compare", "--before", str(old), "--after", str(tmp_path / "repeat")]) == 2
+    assert "no episode_returns" in capsys.readouterr().err
+    assert main(["compare", "--before", str(tmp_path / "single"), "--after", str(tmp_path / "repeat"),
+                 str(tmp_path / "other-seed")]) == 2
+
+
 def test_evaluate_humanoid_without_policy_runs_the_shipped_expert(tmp_path):
     from chunkrl.shipped import shipped_expert_dir
 

@@ -27,3 +27,15 @@ def test_return_stats_normalise_and_the_early_stop_rule():
     assert matches_expert(ReturnStats.of([12.0, 12.5, 13.0]), expert)  # >= mean, s.e. 0.29 <= 1.155
     assert not matches_expert(ReturnStats.of([11.0, 11.9, 12.2]), expert)  # mean below the expert's
     assert not matches_expert(ReturnStats.of([0.0, 13.0, 30.0]), expert)  # mean 14.3 but s.e. 8.7 too wide
+
+
+def test_paired_difference_takes_the_standard_error_of_the_episode_differences():
+    from chunkrl.evaluation.stats import PairedDifference
+    before, after = [10.0, 20.0, 30.0, 40.0], [12.0, 21.0, 33.0, 44.0]  # differences 2, 1, 3, 4
+    p = PairedDifference.of(before, after)
+    assert p.episodes == 4 and p.before_mean == 25.0 and p.after_mean == 27.5 and p.diff_mean == 2.5
+    assert p.diff_stderr == pytest.approx(np.std([2, 1, 3, 4], ddof=1) / 2)  # 0.645, not the unpaired 6.7
+    assert p.correlation == pytest.approx(np.corrcoef(before, after)[0, 1]) and p.after_better_fraction == 1.0
+    assert PairedDifference.of([1.0, 2.0], [2.0, 1.0]).after_better_fraction == 0.5
+    with pytest.raises(ValueError):
+        PairedDifference.of([1.0, 2.0, 3.0], [1.0, 2.0])  # not the same episodes

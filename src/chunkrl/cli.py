@@ -109,6 +109,66 @@ def cmd_ship_expert(args) -> int:
     return 0
 
 
+# What two evaluations must share for their episodes to be the same episodes.
+PAIRED_KEYS = ("task", "env_id", "seed", "episodes", "curriculum_level", "body",
+               *(_rule_dest(flag) for flag, *_ in TASK_RULES))
+
+
+def _paired_returns(before: Path, after: Path):
+    """The two evaluations' episode returns, after checking they ran the same episodes."""
+    import json
+
+    runs = []
+    for d in (before, after):
+        path = d / "eval.json" if d.is_dir() else d
+        if not path.is_file():
+            raise ChunkRLError(f"{d}: no eval.json (write one with chunkrl evaluate)")
+        r = json.loads(path.read_text())
+        if "episode_returns" not in r:
+            raise ChunkRLError(f"{path}: no episode_returns (written before they were recorded); evaluate again")
+        runs.append(r)
+    b, a = runs
+    differ = [f"{k} {b.get(k)!r} vs {a.get(k)!r}" for k in PAIRED_KEYS if b.get(k) != a.get(k)]
+    if differ:
+        raise ChunkRLError(f"{before} and {after} did not run the same episodes: " + "; ".join(differ))
+    return b, a
+
+
+def cmd_compare(args) -> int:
+    import json
+
+    from chunkrl.evaluation.stats import PairedDifference, ReturnStats
+    from chunkrl.nets import atomic_write_json
+
+    if len(args.before) != len(args.after):
+        raise ChunkRLError(f"--before has {len(args.before)} evaluations, --after {len(args.after)}: pair them one to one")
+    pairs = [_paired_returns(Path(b), Path(a)) for b, a in zip(args.before, args.after)]
+    if len({(b["task"], b["env_id"], b.get("curriculum_level")) for b, _ in pairs}) > 1:
+        raise ChunkRLError("the pairs are of different tasks or levels; compare one task and level at a time")
+    before = [x for b, _ in pairs for x in b["episode_returns"]]
+    after = [x for _, a in pairs for x in a["episode_returns"]]
+    p = PairedDifference.of(before, after)
+    sb, sa = ReturnStats.of(before), ReturnStats.of(after)
+    out = {"before": [str(b) for b in args.before], "after": [str(a) for a in args.after],
+           "seeds": [b["seed"] for b, _ in pairs], "task": pairs[0][0]["task"],
+           "curriculum_level": pairs[0][0].get("curriculum_level"),
+           "before_stderr": sb.stderr, "after_stderr": sa.stderr,
+           # Unpaired, for comparison: what the difference's s.e. would be from independent episodes.
+           "unpaired_diff_stderr": float((sb.stderr ** 2 + sa.stderr ** 2) ** 0.5),
+           **vars(p)}
+    for key in ("fall_rate", "mean_stones_reached"):
+        if all(key in r for pair in pairs for r in pair):
+            out[f"before_{key}"] = sum(b[key] * b["episodes"] for b, _ in pairs) / p.episodes
+            out[f"after_{key}"] = sum(a[key] * a["episodes"] for _, a in pairs) / p.episodes
+    if args.out:
+        atomic_write_json(Path(args.out), out)
+    print(f"after - before over {p.episodes} paired episodes ({len(pairs)} seed(s)): {p.diff_mean:+.2f} +- "
+          f"{p.diff_stderr:.2f} (paired s.e.; unpaired {out['unpaired_diff_stderr']:.2f}); before {p.before_mean:.2f}, "
+          f"after {p.after_mean:.2f}; correlation {p.correlation:.3f}; after better in {p.after_better_fraction:.1%}"
+          + (f"; -> {args.out}" if args.out else ""))
+    return 0
+
+
 def cmd_evaluate(args) -> int:
     from chunkrl.envs import make_env
     from chunkrl.evaluation.evaluate import run_episodes, write_eval
@@ -554,6 +614,14 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--scale", default="max0", choices=["max0", "abs"],
                    help="threshold rho*max(V_o,0) (Algorithm 2) or rho*|V_o| (negative-value tasks)")
     e.set_defaults(func=cmd_evaluate)
+
+    c = sub.add_parser("compare", help="paired comparison of two policies' evaluations on the same episodes",
+                       description="Pair the episodes of evaluations run with the same seeds (BEFORE_i with AFTER_i) "
+                                   "and report the mean return difference with its paired standard error.")
+    c.add_argument("--before", nargs="+", required=True, metavar="EVAL", help="eval dirs (or eval.json files)")
+    c.add_argument("--after", nargs="+", required=True, metavar="EVAL", help="as many, same seeds, same order")
+    c.add_argument("--out", help="write the comparison to this JSON file")
+    c.set_defaults(func=cmd_compare)
 
     d = sub.add_parser("distill", help="learn a chunk policy pi^H from an expert (bc, dagger, dass, rbcss)",
                        description="Learn a chunk policy pi^H from a single-step expert; writes OUT/policy.safetensors, "

@@ -53,3 +53,29 @@ def over_runs(rows: list[dict], keys: tuple[str, ...], value: str = "normalized_
         out.append((key, rs, {"runs": len(rs), "mean": float(v.mean()) if len(v) else None,
                               "seed_stderr": float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else None}))
     return out
+
+
+@dataclass(frozen=True)
+class PairedDifference:
+    """after - before on the same episodes (same env seeds): the mean difference, its paired
+    standard error and how much the pairing helped (the returns' correlation)."""
+    episodes: int
+    before_mean: float
+    after_mean: float
+    diff_mean: float
+    diff_stderr: float
+    correlation: float
+    after_better_fraction: float
+
+    @classmethod
+    def of(cls, before, after) -> "PairedDifference":
+        b, a = np.asarray(before, np.float64), np.asarray(after, np.float64)
+        if b.shape != a.shape or b.ndim != 1 or b.size < 2:
+            raise ValueError(f"need two equal-length 1-D return vectors of >= 2 episodes, got {b.shape} and {a.shape}")
+        d = a - b
+        # The pairs share each episode's stones and start, so var(a - b) = var a + var b - 2 cov,
+        # below the unpaired var a + var b whenever the correlation is positive.
+        both = b.std() > 0 and a.std() > 0
+        return cls(int(d.size), float(b.mean()), float(a.mean()), float(d.mean()),
+                   float(d.std(ddof=1) / np.sqrt(d.size)), float(np.corrcoef(b, a)[0, 1]) if both else float("nan"),
+                   float((d > 0).mean()))
