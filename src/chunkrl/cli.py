@@ -135,8 +135,6 @@ def _paired_returns(before: Path, after: Path):
 
 
 def cmd_compare(args) -> int:
-    import json
-
     from chunkrl.evaluation.stats import PairedDifference, ReturnStats
     from chunkrl.nets import atomic_write_json
 
