@@ -110,6 +110,10 @@ def test_compare_pairs_two_evaluations_episode_by_episode_and_refuses_other_epis
     assert "no episode_returns" in capsys.readouterr().err
     assert main(["compare", "--before", str(tmp_path / "single"), "--after", str(tmp_path / "repeat"),
                  str(tmp_path / "other-seed")]) == 2
+    for name in ("one-a", "one-b"):  # one episode each: no standard error, a one-line error
+        assert main(["evaluate", "--task", "pendulum", "--episodes", "1", "--out", str(tmp_path / name)]) == 0
+    assert main(["compare", "--before", str(tmp_path / "one-a"), "--after", str(tmp_path / "one-b")]) == 2
+    assert ">= 2 episodes" in capsys.readouterr().err
 
 
 def test_evaluate_humanoid_without_policy_runs_the_shipped_expert(tmp_path):

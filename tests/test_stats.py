@@ -36,6 +36,8 @@ def test_paired_difference_takes_the_standard_error_of_the_episode_differences()
     assert p.episodes == 4 and p.before_mean == 25.0 and p.after_mean == 27.5 and p.diff_mean == 2.5
     assert p.diff_stderr == pytest.approx(np.std([2, 1, 3, 4], ddof=1) / 2)  # 0.645, not the unpaired 6.7
     assert p.correlation == pytest.approx(np.corrcoef(before, after)[0, 1]) and p.after_better_fraction == 1.0
+    assert p.unpaired_diff_stderr == pytest.approx(np.hypot(p.before_stderr, p.after_stderr))
+    assert p.before_stderr == pytest.approx(np.std(before, ddof=1) / 2)
     assert PairedDifference.of([1.0, 2.0], [2.0, 1.0]).after_better_fraction == 0.5
     with pytest.raises(ValueError):
         PairedDifference.of([1.0, 2.0, 3.0], [1.0, 2.0])  # not the same episodes

@@ -135,7 +135,7 @@ def _paired_returns(before: Path, after: Path):
 
 
 def cmd_compare(args) -> int:
-    from chunkrl.evaluation.stats import PairedDifference, ReturnStats
+    from chunkrl.evaluation.stats import PairedDifference
     from chunkrl.nets import atomic_write_json
 
     if len(args.before) != len(args.after):
@@ -145,15 +145,13 @@ def cmd_compare(args) -> int:
         raise ChunkRLError("the pairs are of different tasks or levels; compare one task and level at a time")
     before = [x for b, _ in pairs for x in b["episode_returns"]]
     after = [x for _, a in pairs for x in a["episode_returns"]]
-    p = PairedDifference.of(before, after)
-    sb, sa = ReturnStats.of(before), ReturnStats.of(after)
+    try:
+        p = PairedDifference.of(before, after)
+    except ValueError as exc:  # e.g. one-episode evaluations: no standard error
+        raise ChunkRLError(str(exc)) from None
     out = {"before": [str(b) for b in args.before], "after": [str(a) for a in args.after],
            "seeds": [b["seed"] for b, _ in pairs], "task": pairs[0][0]["task"],
-           "curriculum_level": pairs[0][0].get("curriculum_level"),
-           "before_stderr": sb.stderr, "after_stderr": sa.stderr,
-           # Unpaired, for comparison: what the difference's s.e. would be from independent episodes.
-           "unpaired_diff_stderr": float((sb.stderr ** 2 + sa.stderr ** 2) ** 0.5),
-           **vars(p)}
+           "curriculum_level": pairs[0][0].get("curriculum_level"), **vars(p)}
     for key in ("fall_rate", "mean_stones_reached"):
         if all(key in r for pair in pairs for r in pair):
             out[f"before_{key}"] = sum(b[key] * b["episodes"] for b, _ in pairs) / p.episodes
@@ -161,7 +159,7 @@ def cmd_compare(args) -> int:
     if args.out:
         atomic_write_json(Path(args.out), out)
     print(f"after - before over {p.episodes} paired episodes ({len(pairs)} seed(s)): {p.diff_mean:+.2f} +- "
-          f"{p.diff_stderr:.2f} (paired s.e.; unpaired {out['unpaired_diff_stderr']:.2f}); before {p.before_mean:.2f}, "
+          f"{p.diff_stderr:.2f} (paired s.e.; unpaired {p.unpaired_diff_stderr:.2f}); before {p.before_mean:.2f}, "
           f"after {p.after_mean:.2f}; correlation {p.correlation:.3f}; after better in {p.after_better_fraction:.1%}"
           + (f"; -> {args.out}" if args.out else ""))
     return 0

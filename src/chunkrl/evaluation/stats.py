@@ -58,12 +58,16 @@ def over_runs(rows: list[dict], keys: tuple[str, ...], value: str = "normalized_
 @dataclass(frozen=True)
 class PairedDifference:
     """after - before on the same episodes (same env seeds): the mean difference, its paired
-    standard error and how much the pairing helped (the returns' correlation)."""
+    standard error and how much the pairing helped (the returns' correlation; the unpaired
+    standard error is what independent episodes would have given)."""
     episodes: int
     before_mean: float
     after_mean: float
+    before_stderr: float
+    after_stderr: float
     diff_mean: float
     diff_stderr: float
+    unpaired_diff_stderr: float
     correlation: float
     after_better_fraction: float
 
@@ -75,7 +79,9 @@ class PairedDifference:
         d = a - b
         # The pairs share each episode's stones and start, so var(a - b) = var a + var b - 2 cov,
         # below the unpaired var a + var b whenever the correlation is positive.
-        both = b.std() > 0 and a.std() > 0
-        return cls(int(d.size), float(b.mean()), float(a.mean()), float(d.mean()),
-                   float(d.std(ddof=1) / np.sqrt(d.size)), float(np.corrcoef(b, a)[0, 1]) if both else float("nan"),
-                   float((d > 0).mean()))
+        n = np.sqrt(d.size)
+        se_b, se_a = b.std(ddof=1) / n, a.std(ddof=1) / n
+        both = se_b > 0 and se_a > 0
+        return cls(int(d.size), float(b.mean()), float(a.mean()), float(se_b), float(se_a), float(d.mean()),
+                   float(d.std(ddof=1) / n), float(np.hypot(se_b, se_a)),
+                   float(np.corrcoef(b, a)[0, 1]) if both else float("nan"), float((d > 0).mean()))
