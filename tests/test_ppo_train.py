@@ -667,6 +667,29 @@ def test_bf16_trunks_fall_back_to_float32_where_the_cpu_lacks_bf16(monkeypatch):
     assert bf16_trunks(replace(cfg, bf16_trunks=False)) is False
 
 
+def test_native_bf16_needs_the_cpus_bf16_instructions_not_only_onednns_word(tmp_path):
+    # oneDNN says bf16 is supported on any AVX-512 CPU and then emulates it: on an AVX-512 Xeon
+    # without AVX512-BF16 that made the update 2.5x slower (allsteps_policy.native_bf16). Only
+    # the CPU's flags decide against it; with them, oneDNN still has the last word.
+    import torch
+
+    from chunkrl.experts.allsteps_policy import cpu_flags, native_bf16
+
+    xeon = "fpu sse2 avx avx2 fma avx512f avx512dq avx512cd avx512bw avx512vl"
+    info = tmp_path / "cpuinfo"
+    info.write_text(f"processor\t: 0\nmodel name\t: Xeon\nflags\t\t: {xeon}\n\nprocessor\t: 1\nflags\t\t: fpu\n")
+    assert cpu_flags(info) == frozenset(xeon.split())
+    assert cpu_flags(tmp_path / "absent") is None
+    assert cpu_flags(tmp_path) is None  # a directory: unreadable as a file
+    assert native_bf16(frozenset(xeon.split())) is False
+    assert native_bf16(frozenset()) is False
+    onednn = bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    assert native_bf16(frozenset(xeon.split()) | {"avx512_bf16"}) is onednn
+    assert native_bf16(frozenset({"amx_bf16", "amx_tile"})) is onednn
+    here = cpu_flags()
+    assert native_bf16() is (bool(here and here & {"avx512_bf16", "amx_bf16"}) and onednn)
+
+
 def test_a_resume_may_aim_adaptive_sampling_at_the_hardest_cells(monkeypatch, tmp_path):
     """--adaptive-target / --adaptive-sharpness / --no-adaptive-normalise reach train_expert as
     resume overrides, and such a sampler (target ~0, success scored as is) draws the cell passed

@@ -9,20 +9,50 @@ keep the names.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import torch
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 SOFTSIGN_LAYERS = 3
 
 
-def native_bf16() -> bool:
-    """Whether this CPU multiplies bfloat16 in hardware (AVX512-BF16 or AMX, oneDNN's test).
+BF16_CPU_FLAGS = frozenset({"avx512_bf16", "amx_bf16"})
+"""Linux /proc/cpuinfo flags of the instructions that multiply bfloat16 in hardware."""
+
+
+def cpu_flags(cpuinfo: Path = Path("/proc/cpuinfo")) -> frozenset[str] | None:
+    """The first processor's feature flags from ``cpuinfo``; None where the file is absent or has none."""
+    try:
+        text = cpuinfo.read_text()
+    except OSError:
+        return None
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() == "flags":
+            return frozenset(value.split())
+    return None
+
+
+def native_bf16(flags: frozenset[str] | None = None) -> bool:
+    """Whether this CPU multiplies bfloat16 in hardware (AVX512-BF16 or AMX) and oneDNN can use it.
 
     Without it torch emulates bf16 and the trunks get slower, not faster: on a 2-core AMD EPYC
     (Zen 1, AVX2 only) one forward + backward of both 5 x 256 trunks on a batch of 1000 took
     48.1 ms in float32 and 702.9 ms under bf16 autocast (14.6x slower; the humanoid's first
     PPO update ran > 5 min instead of ~8 s).
+
+    oneDNN's own test is not enough: it says yes on any AVX-512 CPU, where it emulates bf16 with
+    AVX-512 instructions. On an Intel Xeon at 2.0 GHz with AVX-512 but no AVX512-BF16 (sessions
+    32-34) the humanoid's minibatch (both trunks, 1,250 actor rows with the mirror share, 1,000
+    critic rows, forward + backward, 2 threads) took 148.6 ms under bf16 autocast and 58.6 ms in
+    float32, and the PPO update 31-36 s per 40k steps. So the CPU's flags must list the bf16
+    instructions too (``flags``: the CPU's, read from /proc/cpuinfo when None; where they cannot
+    be read, float32).
     """
+    flags = cpu_flags() if flags is None else flags
+    if not flags or not (flags & BF16_CPU_FLAGS):
+        return False
     try:
         return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
     except (AttributeError, RuntimeError):  # private oneDNN query gone in some torch build
