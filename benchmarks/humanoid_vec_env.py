@@ -96,14 +96,9 @@ class RawMjStep:
 
 def cpu_model() -> str:
     """The CPU's model name (Linux /proc/cpuinfo; elsewhere what platform says)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+    from chunkrl.experts.allsteps_policy import cpuinfo_field
+
+    return cpuinfo_field("model name") or platform.processor() or platform.machine()
 
 
 def main():

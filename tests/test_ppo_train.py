@@ -673,12 +673,13 @@ def test_native_bf16_needs_the_cpus_bf16_instructions_not_only_onednns_word(tmp_
     # the CPU's flags decide against it; with them, oneDNN still has the last word.
     import torch
 
-    from chunkrl.experts.allsteps_policy import cpu_flags, native_bf16
+    from chunkrl.experts.allsteps_policy import cpu_flags, cpuinfo_field, native_bf16
 
     xeon = "fpu sse2 avx avx2 fma avx512f avx512dq avx512cd avx512bw avx512vl"
     info = tmp_path / "cpuinfo"
     info.write_text(f"processor\t: 0\nmodel name\t: Xeon\nflags\t\t: {xeon}\n\nprocessor\t: 1\nflags\t\t: fpu\n")
     assert cpu_flags(info) == frozenset(xeon.split())
+    assert cpuinfo_field("model name", info) == "Xeon" and cpuinfo_field("bogomips", info) is None
     assert cpu_flags(tmp_path / "absent") is None
     assert cpu_flags(tmp_path) is None  # a directory: unreadable as a file
     assert native_bf16(frozenset(xeon.split())) is False

@@ -21,17 +21,24 @@ BF16_CPU_FLAGS = frozenset({"avx512_bf16", "amx_bf16"})
 """Linux /proc/cpuinfo flags of the instructions that multiply bfloat16 in hardware."""
 
 
-def cpu_flags(cpuinfo: Path = Path("/proc/cpuinfo")) -> frozenset[str] | None:
-    """The first processor's feature flags from ``cpuinfo``; None where the file is absent or has none."""
+def cpuinfo_field(key: str, cpuinfo: Path = Path("/proc/cpuinfo")) -> str | None:
+    """The first processor's ``key`` field in Linux's ``cpuinfo`` ("flags", "model name"); None
+    where the file cannot be read or has no such field."""
     try:
         text = cpuinfo.read_text()
     except OSError:
         return None
     for line in text.splitlines():
-        key, _, value = line.partition(":")
-        if key.strip() == "flags":
-            return frozenset(value.split())
+        name, _, value = line.partition(":")
+        if name.strip() == key:
+            return value.strip()
     return None
+
+
+def cpu_flags(cpuinfo: Path = Path("/proc/cpuinfo")) -> frozenset[str] | None:
+    """The first processor's feature flags from ``cpuinfo``; None where the file is absent or has none."""
+    flags = cpuinfo_field("flags", cpuinfo)
+    return None if flags is None else frozenset(flags.split())
 
 
 def native_bf16(flags: frozenset[str] | None = None) -> bool:
