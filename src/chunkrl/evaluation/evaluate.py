@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 
 from chunkrl.envs import control_hz as env_control_hz
+from chunkrl.envs.humanoid_stones.landing import BIG_STEP_DZ
 from chunkrl.evaluation.stats import ReturnStats, normalise
 from chunkrl.runtime.executors import Executor
 
@@ -44,7 +45,6 @@ class EpisodeLog:
 
 FEET = ("right", "left", "both")  # EpisodeLog.arrivals order; the humanoid env's info["arrived_with"]
 STEP_CLASS_DZ = 0.05  # m: a step up / down is a height change of more than this
-BIG_STEP_DZ = 0.3  # m: a big step up (level 5 draws up to 0.51 m: r 0.8 m at +40 deg)
 
 
 def _failures_by(episodes: list[EpisodeLog], deltas: Callable[[EpisodeLog], tuple | None],

@@ -182,6 +182,10 @@ class PPOExpertConfig:
     """Humanoid: what the speed penalty measures (task.py SPEED_PENALTIES); before session 25: "horizontal"."""
     start: str = "running"
     """Humanoid: how resets pose the body (task.py STARTS); before session 25: "rest"."""
+    landing_bonus: float = 0.0
+    """Humanoid, training only: reward for landing the leading ankle well onto a step up of more
+    than 0.3 m, ramped from the back edge to -0.10 m (envs/humanoid_stones/landing.py, why);
+    0: off. Evaluations never pay it."""
 
     def __post_init__(self):
         if self.actor not in ("mlp", "allsteps"):
@@ -228,6 +232,9 @@ class PPOExpertConfig:
         if self.visited_starts and self.task != "humanoid":
             raise ValueError(f"visited_starts is a humanoid setting, not {self.task!r}'s")
         self.visited_config()  # validates the visited-start settings
+        if self.landing_bonus and self.task != "humanoid":
+            raise ValueError(f"landing_bonus is a humanoid setting, not {self.task!r}'s")
+        self.landing_config()  # validates the landing bonus
         if not 0.0 <= self.climb_mix < 1.0:
             raise ValueError(f"climb_mix must be in [0, 1), got {self.climb_mix}")
         if self.climb_mix and not self.curriculum:
@@ -274,6 +281,11 @@ class PPOExpertConfig:
         from chunkrl.envs.humanoid_stones.visited import VisitedStartsConfig
 
         return VisitedStartsConfig(self.visited_starts, self.visited_min_target)
+
+    def landing_config(self):
+        from chunkrl.envs.humanoid_stones.landing import LandingBonusConfig
+
+        return LandingBonusConfig(self.landing_bonus)
 
 
 # Pendulum: rl-zoo3's tuned PPO settings (gamma 0.9, gSDE), thesis network 128-128-64 ReLU.
@@ -482,6 +494,8 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
                 rec["curriculum_level"] = int(self.training_env.get_attr("curriculum_level")[0])
             if cfg.visited_starts:  # cumulative since the env was made: snapshots taken, resets restored
                 rec["visited_offered"], rec["visited_restored"] = self.training_env.get_attr("visited_counts")[0]
+            if cfg.landing_bonus:  # cumulative since the env was made: big-step-up arrivals paid, bonus paid
+                rec["landing_climbs"], rec["landing_paid"] = self.training_env.get_attr("landing_counts")[0]
             if cfg.climb_mix:  # cumulative since the env was made, per pitch bin (-40 .. +40 deg): the climbs' progress
                 passed, failed = (np.asarray(c).reshape(GRID, GRID).sum(0)
                                   for c in self.training_env.get_attr("cell_outcomes")[0])
@@ -590,7 +604,8 @@ def make_vec(cfg: PPOExpertConfig, level: int = 0):
                                                stall_steps=cfg.stall_steps, observe_behind=cfg.observe_behind,
                                                visited=cfg.visited_config(), termination=cfg.termination,
                                                body=cfg.body, step_point=cfg.step_point,
-                                               speed_penalty=cfg.speed_penalty, start=cfg.start),
+                                               speed_penalty=cfg.speed_penalty, start=cfg.start,
+                                               landing=cfg.landing_config()),
                           info_keywords=("stones_reached",))
     from stable_baselines3.common.env_util import make_vec_env
 
@@ -749,7 +764,7 @@ RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_lev
                     "mirror_fraction", "n_epochs", "curriculum_floor", "gamma", "observe_behind", "learning_rate",
                     "lr_min", "action_std_reset", "visited_starts", "visited_min_target",
                     "curriculum_ceiling", "curriculum_threshold", "climb_mix", "climb_reach", "termination", "body",
-                    "step_point", "speed_penalty", "start")
+                    "step_point", "speed_penalty", "start", "landing_bonus")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 

@@ -19,6 +19,7 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from chunkrl.envs.humanoid_stones.env import BODY_DEFAULT, HumanoidStonesEnv, body_xml, load_model, step_outputs
+from chunkrl.envs.humanoid_stones.landing import LandingBonus, LandingBonusConfig
 from chunkrl.envs.humanoid_stones.physics import BatchPhysics
 from chunkrl.envs.humanoid_stones.stones import N_SLOTS, check_cell_probs
 from chunkrl.envs.humanoid_stones.task import TERMS, StonesTask
@@ -43,7 +44,7 @@ class HumanoidStonesVecEnv(VecEnv):
                  stall_steps: int | None = None, n_slots: int = N_SLOTS, observe_behind: bool = False,
                  visited: VisitedStartsConfig | None = None, termination: str = "allsteps",
                  body: str = BODY_DEFAULT, step_point: str = "com", speed_penalty: str = "3d",
-                 start: str = "running"):
+                 start: str = "running", landing: LandingBonusConfig | None = None):
         if num_envs < 1 or threads < 1:
             raise ValueError("num_envs and threads must be >= 1")
         self.body = body
@@ -61,6 +62,8 @@ class HumanoidStonesVecEnv(VecEnv):
         """Wall time spent inside the physics rollout (the rest of step() is Python)."""
         self.visited = VisitedStarts(visited, seed) if visited is not None and visited.share > 0 else None
         """Training aid (visited.py): a share of the resets start where earlier episodes had got to."""
+        self.landing = LandingBonus(landing) if landing is not None and landing.bonus > 0 else None
+        """Training aid (landing.py): a bonus for landing well onto a big step up, added to the reward."""
 
     def _reset_one(self, i: int) -> None:
         # Same seeding as HumanoidStonesEnv.reset(seed=...): gymnasium's np_random.
@@ -81,15 +84,22 @@ class HumanoidStonesVecEnv(VecEnv):
 
     def step_wait(self):
         t0 = time.perf_counter()
-        target = self.task.target.copy() if self.visited is not None else None  # arrivals, for visited starts
+        track = self.visited is not None or self.landing is not None
+        target = self.task.target.copy() if track else None  # arrivals, for visited starts and the landing bonus
         self.physics.step(self._actions)
         self.physics_seconds += time.perf_counter() - t0  # read by benchmarks/humanoid_vec_env.py
         self.task.steps += 1
         obs, reward, terms, fell, truncated, finite = step_outputs(self.task, self.physics, self._actions)
         dones = fell | truncated
+        arrived = np.flatnonzero((self.task.target != target) & ~dones) if track else None
         if self.visited is not None:  # after step_outputs: the stone slots already moved for the new target
-            self.visited.offer(self.physics, self.task, np.flatnonzero((self.task.target != target) & ~dones))
+            self.visited.offer(self.physics, self.task, arrived)
         infos = _infos(terms.T.tolist(), (self.task.target - 1).tolist())
+        if self.landing is not None and len(arrived):  # before the resets: the rows still hold the landings
+            bonus = self.landing(self.task, self.physics, arrived, target[arrived])
+            reward[arrived] += bonus
+            for i, b in zip(arrived[bonus > 0], bonus[bonus > 0]):
+                infos[i]["landing_bonus"] = float(b)
         for i in np.flatnonzero(dones):
             infos[i]["terminal_observation"] = obs[i].copy()
             infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not fell[i])
@@ -119,6 +129,9 @@ class HumanoidStonesVecEnv(VecEnv):
         if attr_name == "visited_counts":  # shared: (snapshots offered, resets restored), visited.py
             v = self.visited
             return [(v.offered, v.restored) if v is not None else (0, 0)] * len(self._targets(indices))
+        if attr_name == "landing_counts":  # shared: (big-step-up arrivals paid, bonus paid), landing.py
+            v = self.landing
+            return [(v.climbs, v.paid) if v is not None else (0, 0.0)] * len(self._targets(indices))
         raise AttributeError(f"HumanoidStonesVecEnv has no per-env attribute {attr_name!r}")
 
     def set_attr(self, attr_name, value, indices=None):
