@@ -13,3 +13,29 @@ torch.set_num_threads(1)
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+
+@pytest.fixture
+def train_expert_overrides(monkeypatch):
+    """``run(argv)`` runs the CLI with a stand-in for ppo.train_expert (from then on) and returns the
+    overrides it was passed (those not None), without training."""
+    from chunkrl.cli import main
+    from chunkrl.experts import ppo
+
+    got = {}
+
+    class Called(Exception):
+        pass
+
+    def fake(cfg, out, resume=False, progress=True, total_timesteps=None, **overrides):
+        got.update({k: v for k, v in overrides.items() if v is not None})
+        raise Called
+
+    def run(argv: list[str]) -> dict:
+        monkeypatch.setattr(ppo, "train_expert", fake)
+        got.clear()
+        with pytest.raises(Called):
+            main(argv)
+        return dict(got)
+
+    return run

@@ -69,10 +69,9 @@ def test_the_batched_env_pays_it_on_big_steps_up_only():
     assert plain.get_attr("landing_counts")[0] == (0, 0.0)
 
 
-def test_it_is_a_humanoid_training_setting_that_a_resume_may_change(monkeypatch):
+def test_it_is_a_humanoid_training_setting_that_a_resume_may_change(train_expert_overrides):
     from dataclasses import replace
 
-    from chunkrl.cli import main
     from chunkrl.experts import ppo
 
     cfg = replace(ppo.preset("humanoid"), landing_bonus=30.0, n_envs=2)
@@ -85,16 +84,6 @@ def test_it_is_a_humanoid_training_setting_that_a_resume_may_change(monkeypatch)
     with pytest.raises(ValueError, match="landing bonus"):
         replace(ppo.preset("humanoid"), landing_bonus=-1.0)
 
-    got = {}
-
-    class Called(Exception):
-        pass
-
-    def fake(cfg, out, resume=False, progress=True, total_timesteps=None, **overrides):
-        got.update({k: v for k, v in overrides.items() if v is not None})
-        raise Called
-
-    monkeypatch.setattr(ppo, "train_expert", fake)
-    with pytest.raises(Called):
-        main(["train-expert", "--task", "humanoid", "--out", "unused", "--resume", "--landing-bonus", "25"])
+    got = train_expert_overrides(["train-expert", "--task", "humanoid", "--out", "unused", "--resume",
+                                  "--landing-bonus", "25"])
     assert got.get("landing_bonus") == 25.0 and "landing_bonus" in ppo.RESUME_OVERRIDES

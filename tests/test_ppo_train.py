@@ -727,7 +727,7 @@ def test_a_resume_may_aim_adaptive_sampling_at_the_hardest_cells(monkeypatch, tm
     assert np.argmax(p) == 7 and p[7] / p[0] == pytest.approx(np.exp(2.0 * (0.80 - 0.15)))
 
 
-def test_a_resume_may_widen_the_observation_to_the_stone_behind(monkeypatch, tmp_path):
+def test_a_resume_may_widen_the_observation_to_the_stone_behind(train_expert_overrides, tmp_path):
     """--observe-behind on --resume of a 60-value run: the checkpoint's input layers get zero
     columns (actions and values unchanged whatever the 5 new values), the run goes on observing
     65 values with the 65-value mirror maps, the change is recorded, and it cannot be undone."""
@@ -787,18 +787,8 @@ def test_a_resume_may_widen_the_observation_to_the_stone_behind(monkeypatch, tmp
     assert main(["evaluate", "--task", "humanoid", "--expert", str(run / "model.zip"), "--level", "5",
                  "--episodes", "1", "--out", str(tmp_path / "eval-expert")]) == 0
 
-    got = {}
-
-    class Called(Exception):
-        pass
-
-    def fake(cfg, out, resume=False, progress=True, total_timesteps=None, **overrides):
-        got.update({k: v for k, v in overrides.items() if v is not None})
-        raise Called
-
-    monkeypatch.setattr(ppo, "train_expert", fake)
-    with pytest.raises(Called):
-        main(["train-expert", "--task", "humanoid", "--out", str(run), "--resume", "--observe-behind"])
+    got = train_expert_overrides(["train-expert", "--task", "humanoid", "--out", str(run), "--resume",
+                                  "--observe-behind"])
     assert got.get("observe_behind") is True and "observe_behind" in ppo.RESUME_OVERRIDES
 
 
