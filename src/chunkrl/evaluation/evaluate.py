@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 
 from chunkrl.envs import control_hz as env_control_hz
-from chunkrl.envs.humanoid_stones.landing import BIG_STEP_DZ
+from chunkrl.envs.humanoid_stones.landing import BACK_EDGE, BIG_STEP_DZ
 from chunkrl.evaluation.stats import ReturnStats, normalise
 from chunkrl.runtime.executors import Executor
 
@@ -118,9 +118,7 @@ def big_up_landings(episodes: list[EpisodeLog], behind: float | None = None) -> 
     Why: session 19's ``scripts/climb_torques.py`` (the walk at 161.8M, level 5, 566 climbs):
     behind -0.25 m 4 of 324 passed, ahead of -0.15 m 88 of 111; the walk falls on the big steps up
     because it plants the foot on the back edge."""
-    from chunkrl.envs.humanoid_stones.stones import STONE_HALF
-
-    behind = -float(STONE_HALF[0]) if behind is None else behind
+    behind = BACK_EDGE if behind is None else behind
     out = {k: {"climbs": 0, "passed": 0, "failed": 0} for k in ("on", "edge")}
     xs = []
     for e in episodes:

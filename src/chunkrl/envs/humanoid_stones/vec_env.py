@@ -98,8 +98,8 @@ class HumanoidStonesVecEnv(VecEnv):
         if self.landing is not None and len(arrived):  # before the resets: the rows still hold the landings
             bonus = self.landing(self.task, self.physics, arrived, target[arrived])
             reward[arrived] += bonus
-            for i, b in zip(arrived[bonus > 0], bonus[bonus > 0]):
-                infos[i]["landing_bonus"] = float(b)
+            for i in np.flatnonzero(bonus):
+                infos[arrived[i]]["landing_bonus"] = float(bonus[i])
         for i in np.flatnonzero(dones):
             infos[i]["terminal_observation"] = obs[i].copy()
             infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not fell[i])
