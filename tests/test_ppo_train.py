@@ -512,9 +512,9 @@ def test_a_resume_may_change_the_epochs_per_update(tmp_path):
 
 
 def test_a_resume_may_change_the_discount(tmp_path, monkeypatch):
-    """--gamma on --resume: recorded as a change, and every roll-out after the resume discounts
-    with it, both in GAE (the rollout buffer) and in PPO's bootstrap of truncated episodes (the
-    checkpoint's saved gamma gives way in both)."""
+    """--gamma and --gae-lambda on --resume: recorded as changes, and every roll-out after the
+    resume discounts with them, both in GAE (the rollout buffer) and in PPO's bootstrap of
+    truncated episodes (the checkpoint's saved values give way in both)."""
     import json
     from dataclasses import replace
 
@@ -526,7 +526,7 @@ def test_a_resume_may_change_the_discount(tmp_path, monkeypatch):
     collect = PPO.collect_rollouts
 
     def spy(self, *args, **kwargs):
-        seen.append((self.gamma, self.rollout_buffer.gamma))
+        seen.append((self.gamma, self.rollout_buffer.gamma, self.gae_lambda, self.rollout_buffer.gae_lambda))
         return collect(self, *args, **kwargs)
 
     monkeypatch.setattr(PPO, "collect_rollouts", spy)
@@ -534,11 +534,12 @@ def test_a_resume_may_change_the_discount(tmp_path, monkeypatch):
     cfg = replace(preset("pendulum"), hidden=(16, 16), total_timesteps=2048, n_steps=256, eval_episodes=1, n_epochs=1)
     assert cfg.gamma == 0.9
     train_expert(cfg, run, progress=False)  # 4 envs x 256 steps: 2 roll-outs
-    train_expert(cfg, run, resume=True, progress=False, total_timesteps=4096, gamma=0.97)
-    assert seen == [(0.9, 0.9)] * 2 + [(0.97, 0.97)] * 2
+    train_expert(cfg, run, resume=True, progress=False, total_timesteps=4096, gamma=0.97, gae_lambda=0.98)
+    assert seen == [(0.9, 0.9, 0.95, 0.95)] * 2 + [(0.97, 0.97, 0.98, 0.98)] * 2
     changed = json.loads((run / "config.json").read_text())["changed"]
-    assert changed[-1]["gamma"] == [0.9, 0.97] and changed[-1]["from_timesteps"] == 2048
-    assert read_run_config(run).gamma == 0.97
+    assert changed[-1]["gamma"] == [0.9, 0.97] and changed[-1]["gae_lambda"] == [0.95, 0.98]
+    assert changed[-1]["from_timesteps"] == 2048
+    assert (read_run_config(run).gamma, read_run_config(run).gae_lambda) == (0.97, 0.98)
 
 
 def test_progress_evaluations_are_logged_on_schedule_and_switched_on_by_a_resume(tmp_path):
@@ -597,7 +598,8 @@ def test_adaptive_sampling_moves_the_stones_to_the_cells_the_policy_is_learning(
 
     with pytest.raises(ValueError):
         replace(preset("pendulum"), adaptive_sampling=True)  # no curriculum to go with
-    for bad in (dict(gamma=0.0), dict(adaptive_target=1.0), dict(progress_eval_episodes=0), dict(ent_coef=-0.1)):
+    for bad in (dict(gamma=0.0), dict(gae_lambda=1.5), dict(adaptive_target=1.0), dict(progress_eval_episodes=0),
+                dict(ent_coef=-0.1)):
         with pytest.raises(ValueError):
             replace(preset("humanoid"), **bad)
     cfg = replace(preset("humanoid"), adaptive_sampling=True)

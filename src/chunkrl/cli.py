@@ -80,6 +80,7 @@ def cmd_train_expert(args) -> int:
                        adaptive_sharpness=args.adaptive_sharpness, ent_coef=args.ent_coef,
                        mirror_coef=args.mirror_coef, mirror_fraction=args.mirror_fraction,
                        n_epochs=args.n_epochs, curriculum_floor=args.curriculum_floor, gamma=args.gamma,
+                       gae_lambda=args.gae_lambda,
                        observe_behind=True if args.observe_behind else None,
                        learning_rate=args.learning_rate, lr_min=args.lr_min,
                        action_std_reset=args.reset_action_std, visited_starts=args.visited_starts,
@@ -561,6 +562,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="PPO epochs per update (default: the task preset, 10); on --resume, recorded as a change")
     t.add_argument("--gamma", type=float, metavar="G",
                    help="discount factor (default: the task preset, humanoid 0.99); on --resume, recorded as a change")
+    t.add_argument("--gae-lambda", type=float, metavar="L",
+                   help="GAE lambda (default: the task preset, 0.95); on --resume, recorded as a change")
     t.add_argument("--learning-rate", type=float, metavar="LR",
                    help="Adam learning rate (with a per-update decay, the start; default: the task preset, "
                         "3e-4); on --resume, recorded as a change")

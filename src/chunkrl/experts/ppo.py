@@ -200,6 +200,8 @@ class PPOExpertConfig:
             raise ValueError("adaptive_sampling needs the humanoid's curriculum (curriculum=True)")
         if not 0 < self.gamma <= 1:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
+        if not 0 <= self.gae_lambda <= 1:
+            raise ValueError(f"gae_lambda must be in [0, 1], got {self.gae_lambda}")
         if not self.ent_coef >= 0:
             raise ValueError(f"ent_coef must be >= 0, got {self.ent_coef}")
         if not self.mirror_coef >= 0:
@@ -761,7 +763,7 @@ def _segments_wall(log: list[dict]) -> float:
 
 RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_levels", "adaptive_sampling",
                     "adaptive_normalise", "adaptive_target", "adaptive_sharpness", "ent_coef", "mirror_coef",
-                    "mirror_fraction", "n_epochs", "curriculum_floor", "gamma", "observe_behind", "learning_rate",
+                    "mirror_fraction", "n_epochs", "curriculum_floor", "gamma", "gae_lambda", "observe_behind", "learning_rate",
                     "lr_min", "action_std_reset", "visited_starts", "visited_min_target",
                     "curriculum_ceiling", "curriculum_threshold", "climb_mix", "climb_reach", "termination", "body",
                     "step_point", "speed_penalty", "start", "landing_bonus")
@@ -870,6 +872,8 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
     # The discount lives in three places: the truncation bootstrap (PPO.collect_rollouts), GAE
     # (the rollout buffer) and the return statistics reward normalisation divides by.
     model.gamma = model.rollout_buffer.gamma = cfg.gamma
+    # GAE's lambda likewise: saved in the checkpoint and copied into the rollout buffer at setup.
+    model.gae_lambda = model.rollout_buffer.gae_lambda = cfg.gae_lambda
     if cfg.normalize_reward:
         venv.gamma = cfg.gamma
     if cfg.mirror_coef > 0:
