@@ -8,6 +8,10 @@ their central bin (which of yaw, pitch, r, tilt_x, tilt_y make the walk fall), `
 lengthens the flat start (does the hazard follow the drawn stones or the clock). With each
 count also: where the foot nearest the top centre was at arrival (2 steps of contact), relative to the top
 centre in the stone's frame (x forward, the top is 0.5 m x 0.75 m): mean and standard deviation.
+And the same outcomes by the stones' shape (``by_shape``): the step onto the target (its top's
+height over the stone before) and the target's larger tilt, then the same two for the stance
+stone (the one before the target; the step onto it), so a hazard that follows the target's own
+difficulty and one that follows what the walk has just come through read apart (session 38).
 
     python scripts/stone_hazard.py --policy training/humanoid-behind/model.zip --level 3
     python scripts/stone_hazard.py --policy ZIP --level 5 --fixed yaw r
@@ -26,15 +30,44 @@ from chunkrl.envs.humanoid_stones.probe import add_rollout_args, expert_batch
 from chunkrl.envs.humanoid_stones.stones import DIMENSIONS, N_FLAT, N_STONES
 
 
+STEP_EDGES = (-0.6, -0.3, -0.1, 0.1, 0.3, 0.6)  # m, the step onto a stone (pitch +-40 deg, r <= 0.8 m: |dz| <= 0.52)
+TILT_EDGES = (0.0, 6.0, 14.0, 21.0)  # deg, a stone's larger tilt (bins of 4 deg up to 20)
+
+
+def _shape(task, rows: np.ndarray) -> np.ndarray:
+    """(len(rows), 4): the step onto the target and its larger tilt (deg), the same for the stance stone."""
+    k = task.target[rows]
+    top, tilt = task.top[rows], np.degrees(np.abs(task.tilt[rows]))
+    j = np.arange(len(rows))
+    return np.stack([top[j, k, 2] - top[j, k - 1, 2], tilt[j, k].max(axis=1),
+                     top[j, k - 1, 2] - top[j, k - 2, 2], tilt[j, k - 1].max(axis=1)], axis=1)
+
+
+def shape_table(shape: np.ndarray, fell: np.ndarray, step_col: int, tilt_col: int) -> dict:
+    """Failures / attempts by step bin (rows) x tilt bin (columns), keys "lo..hi"."""
+    table = {}
+    for a, b in zip(STEP_EDGES[:-1], STEP_EDGES[1:]):
+        row = {}
+        for c, d in zip(TILT_EDGES[:-1], TILT_EDGES[1:]):
+            m = ((shape[:, step_col] >= a) & (shape[:, step_col] < b)
+                 & (shape[:, tilt_col] >= c) & (shape[:, tilt_col] < d))
+            row[f"{c:g}..{d:g}"] = {"attempts": int(m.sum()), "failures": int(fell[m].sum())}
+        table[f"{a:+g}..{b:+g}"] = row
+    return table
+
+
 def hazard(policy: str, level: int, fixed=(), n_flat: int = N_FLAT, envs: int = 50, steps: int = 4000,
            seed: int = 999) -> dict:
     model, env = expert_batch(policy, level, envs, seed)
     env.task.layout_options = {"fixed": tuple(fixed), "n_flat": n_flat}
     passed, failed = np.zeros(N_STONES, np.int64), np.zeros(N_STONES, np.int64)
     landed = [[] for _ in range(N_STONES)]  # per stone index, (x, y) of the landing foot in the stone frame
+    shapes, fell = [], []  # per resolved drawn stone with two stones before it: _shape, and whether it was fallen on
+    rows = np.arange(envs)
     obs = env.reset()
     for _ in range(steps):
         k = env.task.target.copy()
+        shape = _shape(env.task, rows)  # before the step: a fall resets the row's stones
         with torch.no_grad():
             action, _ = model.predict(obs, deterministic=True)
         obs, _, dones, infos = env.step(action)
@@ -42,9 +75,13 @@ def hazard(policy: str, level: int, fixed=(), n_flat: int = N_FLAT, envs: int = 
             if dones[i]:
                 if not infos[i].get("TimeLimit.truncated"):
                     failed[k[i]] += 1
+                    if k[i] >= n_flat:
+                        shapes.append(shape[i]), fell.append(True)
             elif env.task.target[i] != k[i]:
                 passed[k[i]] += 1
                 landed[k[i]].append(landing_offset(env.task, env.physics, i, k[i]))
+                if k[i] >= n_flat:
+                    shapes.append(shape[i]), fell.append(False)
     env.close()
     out = {}
     for behind in range(N_STONES - n_flat):
@@ -58,6 +95,8 @@ def hazard(policy: str, level: int, fixed=(), n_flat: int = N_FLAT, envs: int = 
                 out[str(behind)]["landing_std"] = xy.std(axis=0).round(4).tolist()
     start = slice(1, n_flat)
     out["start"] = {"attempts": int(passed[start].sum() + failed[start].sum()), "failures": int(failed[start].sum())}
+    shapes, fell = np.reshape(shapes, (-1, 4)), np.array(fell, bool)
+    out["by_shape"] = {"target": shape_table(shapes, fell, 0, 1), "stance": shape_table(shapes, fell, 2, 3)}
     return out
 
 
@@ -72,10 +111,15 @@ def main() -> None:
     print(f"level {a.level}, fixed {list(a.fixed) or 'none'}, flat start {a.n_flat}: "
           f"start {h['start']['failures']}/{h['start']['attempts']}")
     for key, v in h.items():
-        if key != "start" and v["attempts"] >= 5:
+        if key not in ("start", "by_shape") and v["attempts"] >= 5:
             land = (f"; landed at ({v['landing_mean'][0]:+.3f}, {v['landing_mean'][1]:+.3f}) m, "
                     f"sd ({v['landing_std'][0]:.3f}, {v['landing_std'][1]:.3f})") if "landing_mean" in v else ""
             print(f"  {key:>2} drawn behind: {v['failures']:4d} / {v['attempts']:4d} = {v['rate']:.3f}{land}")
+    for which, table in h["by_shape"].items():
+        print(f"  by the {which} stone: step onto it (m) x its larger tilt (deg), failures / attempts")
+        for step, row in table.items():
+            cells = "  ".join(f"{t:>6}: {c['failures']:3d} / {c['attempts']:4d}" for t, c in row.items())
+            print(f"    {step:>11}  {cells}")
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"args": vars(a), "hazard": h}, f, indent=1)

@@ -128,3 +128,26 @@ def test_climb_pass_rate_by_landing():
     assert [r["climbs"] for r in rows] == [3, 2, 1]
     assert [r["rate"] for r in rows] == pytest.approx([1 / 3, 0.5, 1.0])
     assert rows[0]["landing_x"] == [-0.6, -0.3]
+
+
+def test_stone_hazard_shape_reads_the_target_and_the_stance_stone():
+    """by_shape: the step onto the target and its larger tilt, the same for the stone before it,
+    each outcome counted in its (step, tilt) bin."""
+    from types import SimpleNamespace
+
+    sh = _script("stone_hazard")
+    top = np.zeros((2, 6, 3))
+    top[0, :, 2] = [0.0, 0.0, 0.0, 0.4, 0.2, 0.2]  # row 0 stands on stone 3 (0.4 up) going for 4 (0.2 down)
+    tilt = np.zeros((2, 6, 2))
+    tilt[0, 4] = np.radians([-10.0, 18.0])
+    tilt[0, 3] = np.radians([3.0, -2.0])
+    task = SimpleNamespace(target=np.array([4, 3]), top=top, tilt=tilt)
+    shape = sh._shape(task, np.arange(2))
+    np.testing.assert_allclose(shape[0], [-0.2, 18.0, 0.4, 3.0], atol=1e-9)
+    np.testing.assert_allclose(shape[1], [0.0, 0.0, 0.0, 0.0], atol=1e-9)
+    table = sh.shape_table(shape, np.array([True, False]), 0, 1)
+    assert table["-0.3..-0.1"]["14..21"] == {"attempts": 1, "failures": 1}
+    assert table["-0.1..+0.1"]["0..6"] == {"attempts": 1, "failures": 0}
+    assert sum(c["attempts"] for row in table.values() for c in row.values()) == 2
+    stance = sh.shape_table(shape, np.array([True, False]), 2, 3)
+    assert stance["+0.3..+0.6"]["0..6"] == {"attempts": 1, "failures": 1}
