@@ -76,12 +76,14 @@ def hazard(policy: str, level: int, fixed=(), n_flat: int = N_FLAT, envs: int = 
                 if not infos[i].get("TimeLimit.truncated"):
                     failed[k[i]] += 1
                     if k[i] >= n_flat:
-                        shapes.append(shape[i]), fell.append(True)
+                        shapes.append(shape[i])
+                        fell.append(True)
             elif env.task.target[i] != k[i]:
                 passed[k[i]] += 1
                 landed[k[i]].append(landing_offset(env.task, env.physics, i, k[i]))
                 if k[i] >= n_flat:
-                    shapes.append(shape[i]), fell.append(False)
+                    shapes.append(shape[i])
+                    fell.append(False)
     env.close()
     out = {}
     for behind in range(N_STONES - n_flat):

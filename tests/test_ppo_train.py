@@ -513,8 +513,8 @@ def test_a_resume_may_change_the_epochs_per_update(tmp_path):
 
 def test_a_resume_may_change_the_discount(tmp_path, monkeypatch):
     """--gamma and --gae-lambda on --resume: recorded as changes, and every roll-out after the
-    resume discounts with them, both in GAE (the rollout buffer) and in PPO's bootstrap of
-    truncated episodes (the checkpoint's saved values give way in both)."""
+    resume uses them: gamma both in GAE (the rollout buffer) and in PPO's bootstrap of truncated
+    episodes, lambda in GAE (the checkpoint's saved values give way in each place)."""
     import json
     from dataclasses import replace
 

@@ -763,8 +763,8 @@ def _segments_wall(log: list[dict]) -> float:
 
 RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_levels", "adaptive_sampling",
                     "adaptive_normalise", "adaptive_target", "adaptive_sharpness", "ent_coef", "mirror_coef",
-                    "mirror_fraction", "n_epochs", "curriculum_floor", "gamma", "gae_lambda", "observe_behind", "learning_rate",
-                    "lr_min", "action_std_reset", "visited_starts", "visited_min_target",
+                    "mirror_fraction", "n_epochs", "curriculum_floor", "gamma", "gae_lambda", "observe_behind",
+                    "learning_rate", "lr_min", "action_std_reset", "visited_starts", "visited_min_target",
                     "curriculum_ceiling", "curriculum_threshold", "climb_mix", "climb_reach", "termination", "body",
                     "step_point", "speed_penalty", "start", "landing_bonus")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
