@@ -26,21 +26,22 @@ import numpy as np
 import torch
 
 from chunkrl.envs.humanoid_stones.env import landing_offset
+from chunkrl.envs.humanoid_stones.landing import BIG_STEP_DZ
 from chunkrl.envs.humanoid_stones.probe import add_rollout_args, expert_batch
 from chunkrl.envs.humanoid_stones.stones import DIMENSIONS, N_FLAT, N_STONES
 
 
-STEP_EDGES = (-0.6, -0.3, -0.1, 0.1, 0.3, 0.6)  # m, the step onto a stone (pitch +-40 deg, r <= 0.8 m: |dz| <= 0.52)
+# m, the step onto a stone (pitch +-40 deg, r <= 0.8 m: |dz| <= 0.52); +-BIG_STEP_DZ: evaluate's "big_up"
+STEP_EDGES = (-0.6, -BIG_STEP_DZ, -0.1, 0.1, BIG_STEP_DZ, 0.6)
 TILT_EDGES = (0.0, 6.0, 14.0, 21.0)  # deg, a stone's larger tilt (bins of 4 deg up to 20)
 
 
 def _shape(task, rows: np.ndarray) -> np.ndarray:
     """(len(rows), 4): the step onto the target and its larger tilt (deg), the same for the stance stone."""
     k = task.target[rows]
-    top, tilt = task.top[rows], np.degrees(np.abs(task.tilt[rows]))
-    j = np.arange(len(rows))
-    return np.stack([top[j, k, 2] - top[j, k - 1, 2], tilt[j, k].max(axis=1),
-                     top[j, k - 1, 2] - top[j, k - 2, 2], tilt[j, k - 1].max(axis=1)], axis=1)
+    z = [task.top[rows, k - back, 2] for back in (0, 1, 2)]  # the target's top height, then the two before it
+    tilt = [np.degrees(np.abs(task.tilt[rows, k - back])).max(axis=1) for back in (0, 1)]
+    return np.stack([z[0] - z[1], tilt[0], z[1] - z[2], tilt[1]], axis=1)
 
 
 def shape_table(shape: np.ndarray, fell: np.ndarray, step_col: int, tilt_col: int) -> dict:
