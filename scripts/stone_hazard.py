@@ -28,7 +28,7 @@ import torch
 from chunkrl.envs.humanoid_stones.env import landing_offset
 from chunkrl.envs.humanoid_stones.landing import BIG_STEP_DZ
 from chunkrl.envs.humanoid_stones.probe import add_rollout_args, expert_batch
-from chunkrl.envs.humanoid_stones.stones import DIMENSIONS, N_FLAT, N_STONES
+from chunkrl.envs.humanoid_stones.stones import DIMENSIONS, MAX_LEVEL, N_FLAT, N_STONES
 
 
 # m, the step onto a stone (pitch +-40 deg, r <= 0.8 m: |dz| <= 0.52); +-BIG_STEP_DZ: evaluate's "big_up"
@@ -58,9 +58,10 @@ def shape_table(shape: np.ndarray, fell: np.ndarray, step_col: int, tilt_col: in
 
 
 def hazard(policy: str, level: int, fixed=(), n_flat: int = N_FLAT, envs: int = 50, steps: int = 4000,
-           seed: int = 999) -> dict:
+           seed: int = 999, tilt_level: int = MAX_LEVEL) -> dict:
     model, env = expert_batch(policy, level, envs, seed)
-    env.task.layout_options = {"fixed": tuple(fixed), "n_flat": n_flat}
+    env.task.layout_options = {"fixed": tuple(fixed), "n_flat": n_flat,
+                               "caps": {"tilt_x": tilt_level, "tilt_y": tilt_level}}
     passed, failed = np.zeros(N_STONES, np.int64), np.zeros(N_STONES, np.int64)
     landed = [[] for _ in range(N_STONES)]  # per stone index, (x, y) of the landing foot in the stone frame
     shapes, fell = [], []  # per resolved drawn stone with two stones before it: _shape, and whether it was fallen on
@@ -108,10 +109,13 @@ def main() -> None:
     add_rollout_args(p, "also write the table here")
     p.add_argument("--fixed", nargs="*", default=(), choices=DIMENSIONS, help="dimensions held at the central bin")
     p.add_argument("--n-flat", type=int, default=N_FLAT, help="stones 0 .. n-1 flat (default: the task's)")
+    p.add_argument("--tilt-level", type=int, default=MAX_LEVEL,
+                   help="the tilts drawn at this level or lower (a training run's --tilt-level; default: no cap)")
     a = p.parse_args()
     torch.set_num_threads(1)
-    h = hazard(a.policy, a.level, a.fixed, a.n_flat, a.envs, a.steps, a.seed)
-    print(f"level {a.level}, fixed {list(a.fixed) or 'none'}, flat start {a.n_flat}: "
+    h = hazard(a.policy, a.level, a.fixed, a.n_flat, a.envs, a.steps, a.seed, a.tilt_level)
+    print(f"level {a.level}, fixed {list(a.fixed) or 'none'}, tilt level {min(a.tilt_level, a.level)}, "
+          f"flat start {a.n_flat}: "
           f"start {h['start']['failures']}/{h['start']['attempts']}")
     for key, v in h.items():
         if key not in ("start", "by_shape") and v["attempts"] >= 5:

@@ -723,6 +723,35 @@ def test_layouts_with_fixed_dimensions_and_a_longer_flat_start():
         stones.make_layout(5, np.random.default_rng(4), n_flat=0)
 
 
+def test_tilt_caps_hold_the_tilts_below_the_level_and_leave_the_heights_full():
+    """make_layout's caps (training's tilt_level): capped at level 2 the tilts take level 2's
+    central 5 bins (+-8 deg) while the heights span level 5's; a cap at the level changes
+    nothing; the batched env draws its resets so; bad caps and levels are refused."""
+    from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
+
+    free = stones.make_layout(5, np.random.default_rng(4))
+    capped = [stones.make_layout(5, np.random.default_rng(s), caps={"tilt_x": 2, "tilt_y": 2}) for s in range(40)]
+    tilts = np.degrees(np.concatenate([c.tilt[stones.N_FLAT:] for c in capped]))
+    assert np.abs(tilts).max() == pytest.approx(8.0) and len(np.unique(tilts.round(6))) == 5
+    assert np.degrees(np.abs(free.tilt)).max() > 8.5  # level 5 itself goes to +-20
+    rise = np.concatenate([np.diff(c.top[:, 2]) for c in capped])
+    assert rise.max() > 0.45 and rise.min() < -0.45  # the heights still the full +-40 deg
+    same = stones.make_layout(5, np.random.default_rng(4), caps={"tilt_x": 5, "tilt_y": 5})
+    np.testing.assert_array_equal(same.top, free.top)
+    np.testing.assert_array_equal(same.tilt, free.tilt)
+    for bad in ({"height": 2}, {"tilt_x": 6}, {"tilt_y": -1}):
+        with pytest.raises(ValueError, match="caps"):
+            stones.make_layout(5, np.random.default_rng(4), caps=bad)
+    venv = HumanoidStonesVecEnv(8, threads=1, curriculum_level=5, tilt_level=1)
+    venv.reset()
+    drawn = venv.task.tilt[:, stones.N_FLAT:]
+    assert np.degrees(np.abs(drawn)).max() == pytest.approx(4.0)
+    assert np.abs(np.diff(venv.task.top[:, :, 2], axis=1)).max() > 0.3
+    venv.close()
+    with pytest.raises(ValueError, match="tilt_level"):
+        HumanoidStonesVecEnv(2, threads=1, tilt_level=6)
+
+
 def test_big_up_landings_split_the_climbs_by_where_the_foot_landed():
     from chunkrl.evaluation.evaluate import EpisodeLog, EvalResult, big_up_landings
 

@@ -885,6 +885,11 @@ def test_climb_mix_draws_a_share_of_steeper_steps_up_at_the_training_level(tmp_p
     with pytest.raises(ValueError, match="climb_reach"):
         replace(preset("humanoid"), climb_reach=-1)
 
+    for bad in (dict(tilt_level=6), dict(tilt_level=-1), dict(tilt_level=3, curriculum=False, curriculum_floor=0)):
+        with pytest.raises(ValueError, match="tilt_level"):
+            replace(preset("humanoid"), **bad)
+    with pytest.raises(ValueError, match="tilt_level"):
+        replace(preset("pendulum"), tilt_level=3)
     cfg = replace(preset("humanoid"), climb_mix=0.2, curriculum_threshold=1000.0)
     venv = HumanoidStonesVecEnv(40, threads=1, curriculum_level=3)
     model = SimpleNamespace(ep_info_buffer=deque(maxlen=100), num_timesteps=0, get_env=lambda: venv, logger=None)

@@ -186,6 +186,15 @@ class PPOExpertConfig:
     """Humanoid, training only: reward for landing the leading ankle well onto a step up of more
     than 0.3 m, ramped from the back edge to -0.10 m (envs/humanoid_stones/landing.py, why);
     0: off. Evaluations never pay it."""
+    tilt_level: int = MAX_LEVEL
+    """Humanoid, training only: the highest curriculum level the stones' x and y tilts are drawn
+    at (``stones.make_layout`` ``caps``); yaw, pitch and r keep the row's level. MAX_LEVEL: no cap.
+    Why (session 39; the 412.8M walk, deterministic, ``scripts/stone_hazard.py``, per drawn
+    stone): at level 5 the heights alone fail 0.019, the tilts alone 0.0008, both 0.074, and
+    59 % of the falls come on the stone after a step up of more than 0.3 m. The tilts multiply
+    the heights' hazard ~4x, so the full grid trains the climbs mostly in states where they fail
+    for both reasons at once; with the tilts held lower the climbs are learned where they can
+    pass, before the tilts are raised again."""
 
     def __post_init__(self):
         if self.actor not in ("mlp", "allsteps"):
@@ -234,6 +243,10 @@ class PPOExpertConfig:
         if self.visited_starts and self.task != "humanoid":
             raise ValueError(f"visited_starts is a humanoid setting, not {self.task!r}'s")
         self.visited_config()  # validates the visited-start settings
+        if not 0 <= self.tilt_level <= MAX_LEVEL:
+            raise ValueError(f"tilt_level must be in 0..{MAX_LEVEL}, got {self.tilt_level}")
+        if self.tilt_level != MAX_LEVEL and not (self.task == "humanoid" and self.curriculum):
+            raise ValueError("tilt_level needs the humanoid's curriculum (curriculum=True)")
         if self.landing_bonus and self.task != "humanoid":
             raise ValueError(f"landing_bonus is a humanoid setting, not {self.task!r}'s")
         self.landing_config()  # validates the landing bonus
@@ -607,7 +620,7 @@ def make_vec(cfg: PPOExpertConfig, level: int = 0):
                                                visited=cfg.visited_config(), termination=cfg.termination,
                                                body=cfg.body, step_point=cfg.step_point,
                                                speed_penalty=cfg.speed_penalty, start=cfg.start,
-                                               landing=cfg.landing_config()),
+                                               landing=cfg.landing_config(), tilt_level=cfg.tilt_level),
                           info_keywords=("stones_reached",))
     from stable_baselines3.common.env_util import make_vec_env
 
@@ -766,7 +779,7 @@ RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_lev
                     "mirror_fraction", "n_epochs", "curriculum_floor", "gamma", "gae_lambda", "observe_behind",
                     "learning_rate", "lr_min", "action_std_reset", "visited_starts", "visited_min_target",
                     "curriculum_ceiling", "curriculum_threshold", "climb_mix", "climb_reach", "termination", "body",
-                    "step_point", "speed_penalty", "start", "landing_bonus")
+                    "step_point", "speed_penalty", "start", "landing_bonus", "tilt_level")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 

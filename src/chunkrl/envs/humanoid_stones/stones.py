@@ -58,11 +58,11 @@ class StoneLayout:
 
 
 def _bins(level: np.ndarray, rng: np.random.Generator, dims: int) -> np.ndarray:
-    """(dims, len(level)): per entry of each dimension, a bin index from the central 2*level+1 of
-    GRID evenly spaced bins. One draw for all dimensions: the same numbers as ``dims`` draws of
+    """(dims, n): per entry of each dimension, a bin index from the central 2*level+1 of GRID
+    evenly spaced bins; ``level`` (n,) for every dimension alike, or (dims, n). One draw for all dimensions: the same numbers as ``dims`` draws of
     one dimension each, in order (numpy fills the array row by row from one stream; checked
     on 18,000 seeds x levels, session 28), at half the time, ~35 us of a ~400 us reset."""
-    low = np.broadcast_to(GRID // 2 - level, (dims, len(level)))
+    low = np.broadcast_to(GRID // 2 - level, (dims, np.shape(level)[-1]))
     return rng.integers(low, low + 2 * level + 1)
 
 
@@ -79,7 +79,8 @@ DIMENSIONS = ("yaw", "pitch", "r", "tilt_x", "tilt_y")
 
 
 def make_layout(level: int, rng: np.random.Generator, n: int = N_STONES, cell_probs=None,
-                fixed: tuple[str, ...] = (), n_flat: int = N_FLAT) -> StoneLayout:
+                fixed: tuple[str, ...] = (), n_flat: int = N_FLAT,
+                caps: dict[str, int] | None = None) -> StoneLayout:
     """Draw a whole sequence at once (the random draws vectorised, the arithmetic compiled).
 
     ``cell_probs`` (adaptive sampling, curriculum.py): each stone after the flat start takes
@@ -90,15 +91,23 @@ def make_layout(level: int, rng: np.random.Generator, n: int = N_STONES, cell_pr
     Diagnostics (``scripts/stone_hazard.py``): ``fixed`` names DIMENSIONS held at their central
     bin (the same random numbers are drawn, so the other dimensions are as without), and
     ``n_flat`` moves the end of the flat start (stones 0 .. n_flat - 1).
+
+    ``caps`` maps DIMENSIONS to the highest level they are drawn at: a dimension so capped takes
+    its bins from min(level, cap) (training: ``PPOExpertConfig.tilt_level``, why there).
     """
     if not 0 <= level <= MAX_LEVEL:
         raise ValueError(f"curriculum level must be in 0..{MAX_LEVEL}, got {level}")
+    caps = dict(caps or {})
+    if set(caps) - set(DIMENSIONS) or not all(0 <= int(c) <= MAX_LEVEL for c in caps.values()):
+        raise ValueError(f"caps must map stone dimensions {DIMENSIONS} to levels in 0..{MAX_LEVEL}, got {caps}")
     unknown = set(fixed) - set(DIMENSIONS)
     if unknown or not 1 <= n_flat < n:
         raise ValueError(f"fixed must name stone dimensions {DIMENSIONS} (got {sorted(unknown)}) and "
                          f"1 <= n_flat < {n} (got {n_flat})")
     idx = np.arange(1, n)
     lv = np.where(idx < n_flat, 0, level)  # the first stones are flat
+    if caps:  # (dims, n - 1): one level per dimension
+        lv = np.stack([np.minimum(lv, int(caps.get(name, MAX_LEVEL))) for name in DIMENSIONS])
     k = list(_bins(lv, rng, len(DIMENSIONS)))
     k = [np.full_like(b, GRID // 2) if name in fixed else b for b, name in zip(k, DIMENSIONS)]
     k_yaw, k_pitch, k_r, k_tx, k_ty = k
