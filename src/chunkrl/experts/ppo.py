@@ -189,12 +189,14 @@ class PPOExpertConfig:
     tilt_level: int = MAX_LEVEL
     """Humanoid, training only: the highest curriculum level the stones' x and y tilts are drawn
     at (``stones.make_layout`` ``caps``); yaw, pitch and r keep the row's level. MAX_LEVEL: no cap.
-    Why (session 39; the 412.8M walk, deterministic, ``scripts/stone_hazard.py``, per drawn
-    stone): at level 5 the heights alone fail 0.019, the tilts alone 0.0008, both 0.074, and
-    59 % of the falls come on the stone after a step up of more than 0.3 m. The tilts multiply
-    the heights' hazard ~4x, so the full grid trains the climbs mostly in states where they fail
-    for both reasons at once; with the tilts held lower the climbs are learned where they can
-    pass, before the tilts are raised again."""
+    Why (session 38's decomposition of the 412.8M walk, deterministic, ``scripts/stone_hazard.py``,
+    per drawn stone): at level 5 the heights alone fail 0.019, the tilts alone 0.0008, both 0.074,
+    and 59 % of the falls come on the stone after a step up of more than 0.3 m. The tilts multiply
+    the heights' hazard ~4x, so the full grid trains the climbs mostly where they fail for both
+    reasons at once; with the tilts held lower the climbs are trained where they can pass, and
+    the tilts raised again after. Session 39 (446.2M -> 457.8M at tilt level 3): on its own stones
+    the ordinary stones' hazard fell 26 %, the stone after a big climb's 5 %; level 5 +36.6 +- 35.0
+    paired over 300 episodes (docs/humanoid-log.md)."""
 
     def __post_init__(self):
         if self.actor not in ("mlp", "allsteps"):

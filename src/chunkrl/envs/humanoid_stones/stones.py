@@ -59,9 +59,10 @@ class StoneLayout:
 
 def _bins(level: np.ndarray, rng: np.random.Generator, dims: int) -> np.ndarray:
     """(dims, n): per entry of each dimension, a bin index from the central 2*level+1 of GRID
-    evenly spaced bins; ``level`` (n,) for every dimension alike, or (dims, n). One draw for all dimensions: the same numbers as ``dims`` draws of
-    one dimension each, in order (numpy fills the array row by row from one stream; checked
-    on 18,000 seeds x levels, session 28), at half the time, ~35 us of a ~400 us reset."""
+    evenly spaced bins; ``level`` (n,) for every dimension alike, or (dims, n). One draw for all
+    dimensions: the same numbers as ``dims`` draws of one dimension each, in order (numpy fills
+    the array row by row from one stream; checked on 18,000 seeds x levels, session 28), at half
+    the time, ~35 us of a ~400 us reset."""
     low = np.broadcast_to(GRID // 2 - level, (dims, np.shape(level)[-1]))
     return rng.integers(low, low + 2 * level + 1)
 
