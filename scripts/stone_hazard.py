@@ -28,7 +28,7 @@ import torch
 from chunkrl.envs.humanoid_stones.env import landing_offset
 from chunkrl.envs.humanoid_stones.landing import BIG_STEP_DZ
 from chunkrl.envs.humanoid_stones.probe import add_rollout_args, expert_batch
-from chunkrl.envs.humanoid_stones.stones import DIMENSIONS, MAX_LEVEL, N_FLAT, N_STONES
+from chunkrl.envs.humanoid_stones.stones import DIMENSIONS, MAX_LEVEL, N_FLAT, N_STONES, tilt_caps
 
 
 # m, the step onto a stone (pitch +-40 deg, r <= 0.8 m: |dz| <= 0.52); +-BIG_STEP_DZ: evaluate's "big_up"
@@ -60,8 +60,7 @@ def shape_table(shape: np.ndarray, fell: np.ndarray, step_col: int, tilt_col: in
 def hazard(policy: str, level: int, fixed=(), n_flat: int = N_FLAT, envs: int = 50, steps: int = 4000,
            seed: int = 999, tilt_level: int = MAX_LEVEL) -> dict:
     model, env = expert_batch(policy, level, envs, seed)
-    env.task.layout_options = {"fixed": tuple(fixed), "n_flat": n_flat,
-                               "caps": {"tilt_x": tilt_level, "tilt_y": tilt_level}}
+    env.task.layout_options = {"fixed": tuple(fixed), "n_flat": n_flat, "caps": tilt_caps(tilt_level)}
     passed, failed = np.zeros(N_STONES, np.int64), np.zeros(N_STONES, np.int64)
     landed = [[] for _ in range(N_STONES)]  # per stone index, (x, y) of the landing foot in the stone frame
     shapes, fell = [], []  # per resolved drawn stone with two stones before it: _shape, and whether it was fallen on

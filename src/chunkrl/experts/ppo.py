@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from chunkrl.envs import make_env
-from chunkrl.envs.humanoid_stones.stones import GRID, MAX_LEVEL
+from chunkrl.envs.humanoid_stones.stones import GRID, MAX_LEVEL, tilt_caps
 from chunkrl.errors import ChunkRLError
 from chunkrl.rundir import prepare_out, record_change, write_config
 
@@ -245,9 +245,7 @@ class PPOExpertConfig:
         if self.visited_starts and self.task != "humanoid":
             raise ValueError(f"visited_starts is a humanoid setting, not {self.task!r}'s")
         self.visited_config()  # validates the visited-start settings
-        if not 0 <= self.tilt_level <= MAX_LEVEL:
-            raise ValueError(f"tilt_level must be in 0..{MAX_LEVEL}, got {self.tilt_level}")
-        if self.tilt_level != MAX_LEVEL and not (self.task == "humanoid" and self.curriculum):
+        if tilt_caps(self.tilt_level) and not (self.task == "humanoid" and self.curriculum):
             raise ValueError("tilt_level needs the humanoid's curriculum (curriculum=True)")
         if self.landing_bonus and self.task != "humanoid":
             raise ValueError(f"landing_bonus is a humanoid setting, not {self.task!r}'s")

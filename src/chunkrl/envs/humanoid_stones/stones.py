@@ -79,6 +79,13 @@ DIMENSIONS = ("yaw", "pitch", "r", "tilt_x", "tilt_y")
 """The grid's dimensions, in the order their bins are drawn."""
 
 
+def tilt_caps(tilt_level: int) -> dict[str, int]:
+    """``make_layout``'s caps that hold both tilts at ``tilt_level`` or lower ({} at MAX_LEVEL: no cap)."""
+    if not 0 <= tilt_level <= MAX_LEVEL:
+        raise ValueError(f"tilt_level must be in 0..{MAX_LEVEL}, got {tilt_level}")
+    return {} if tilt_level == MAX_LEVEL else {"tilt_x": tilt_level, "tilt_y": tilt_level}
+
+
 def make_layout(level: int, rng: np.random.Generator, n: int = N_STONES, cell_probs=None,
                 fixed: tuple[str, ...] = (), n_flat: int = N_FLAT,
                 caps: dict[str, int] | None = None) -> StoneLayout:

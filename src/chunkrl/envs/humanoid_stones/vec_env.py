@@ -21,7 +21,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from chunkrl.envs.humanoid_stones.env import BODY_DEFAULT, HumanoidStonesEnv, body_xml, load_model, step_outputs
 from chunkrl.envs.humanoid_stones.landing import LandingBonus, LandingBonusConfig
 from chunkrl.envs.humanoid_stones.physics import BatchPhysics
-from chunkrl.envs.humanoid_stones.stones import MAX_LEVEL, N_SLOTS, check_cell_probs
+from chunkrl.envs.humanoid_stones.stones import MAX_LEVEL, N_SLOTS, check_cell_probs, tilt_caps
 from chunkrl.envs.humanoid_stones.task import TERMS, StonesTask
 from chunkrl.envs.humanoid_stones.visited import VisitedStarts, VisitedStartsConfig
 
@@ -64,10 +64,8 @@ class HumanoidStonesVecEnv(VecEnv):
         """Training aid (visited.py): a share of the resets start where earlier episodes had got to."""
         self.landing = LandingBonus(landing) if landing is not None and landing.bonus > 0 else None
         """Training aid (landing.py): a bonus for landing well onto a big step up, added to the reward."""
-        if not 0 <= tilt_level <= MAX_LEVEL:
-            raise ValueError(f"tilt_level must be in 0..{MAX_LEVEL}, got {tilt_level}")
-        if tilt_level < MAX_LEVEL:  # training aid (PPOExpertConfig.tilt_level): the tilts held below the level
-            self.task.layout_options = {"caps": {"tilt_x": tilt_level, "tilt_y": tilt_level}}
+        if caps := tilt_caps(tilt_level):  # training aid (PPOExpertConfig.tilt_level): the tilts held lower
+            self.task.layout_options = {"caps": caps}
 
     def _reset_one(self, i: int) -> None:
         # Same seeding as HumanoidStonesEnv.reset(seed=...): gymnasium's np_random.
