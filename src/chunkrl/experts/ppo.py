@@ -196,7 +196,8 @@ class PPOExpertConfig:
     reasons at once; with the tilts held lower the climbs are trained where they can pass, and
     the tilts raised again after. Session 39 (446.2M -> 457.8M at tilt level 3): on its own stones
     the ordinary stones' hazard fell 26 %, the stone after a big climb's 5 %; level 5 +36.6 +- 35.0
-    paired over 300 episodes (docs/humanoid-log.md)."""
+    paired over 300 episodes. Session 40 (457.8M -> 470.8M at tilt level 4): flat on its own
+    stones (hazard 0.0599 -> 0.0598), level 5 +12.3 +- 32.7 paired (docs/humanoid-log.md)."""
 
     def __post_init__(self):
         if self.actor not in ("mlp", "allsteps"):
