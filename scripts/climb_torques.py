@@ -9,11 +9,13 @@ control steps (or until the episode ends) the script records both legs' hip_y, k
 actions (torque = limit x action; positive is hip and knee extension and pointing the toes,
 humanoid.xml) and the root's height above the new stone; at arrival, the leading foot's forward
 offset from the top centre, its ankle's height above the top (0.12 m flat on it; below 0, the
-foot is on the stone's side), the trailing ankle's forward offset from the low stone's top centre
-and the root's forward speed. Each climb is then resolved: passed
-(the next stone touched) or fallen. Printed per outcome and joint: mean action, the shares of
-steps at >= 0.95 and <= -0.95 (saturated), the mean over climbs of the window's largest action and
-the share of climbs where it reaches 0.8; and the lowest root height.
+foot is on the stone's side), the trailing ankle's forward offset from the low stone's top centre,
+the root's forward speed and the horizontal distance between the two tops' centres (``gap``). Each
+climb is then resolved: passed (the next stone touched) or fallen. Printed per outcome and joint:
+mean action, the shares of steps at >= 0.95 and <= -0.95 (saturated), the mean over climbs of the
+window's largest action and the share of climbs where it reaches 0.8; and the lowest root height.
+Then the pass rate by the landing and by the trailing ankle's place, and the landings by the gap
+and by the step up.
 
     python scripts/climb_torques.py --policy training/humanoid-mastery/model.zip --level 5
 """
@@ -84,6 +86,8 @@ def climbs(policy: str, level: int, dz_min: float = 0.3, window: int = 45, envs:
                                      "landing_z": float(feet[foot, 2] - top[s, 2]),
                                      # the trailing ankle's forward offset from the low stone's top centre
                                      "trail_x": float(np.cos(yaw0) * tx + np.sin(yaw0) * ty),
+                                     # the horizontal distance between the low and the high top's centres
+                                     "gap": float(np.hypot(*(top[s, :2] - top[s - 1, :2]))),
                                      "root_above": [], **{f"{r}_{j}": [] for r in ("lead", "trail") for j in JOINTS}}
     env.close()
     return done_climbs
@@ -136,6 +140,30 @@ def pass_rate_by_landing(done: list[dict], edges=LANDING_EDGES, key: str = "land
     return out
 
 
+# m, the horizontal distance between the tops' centres (the forward offset is clamped to >= 0.625;
+# a climb of > 0.3 m at r <= 0.8 m has r cos(pitch) <= 0.73 before the zig-zag)
+GAP_EDGES = (0.6, 0.65, 0.7, 0.75, 0.8, 1.6)
+
+
+def landing_by(done: list[dict], edges=GAP_EDGES, key: str = "gap", behind: float = -0.25) -> list[dict]:
+    """By a per-climb number ``key`` (the tops' ``gap``, ``dz``): the climbs, where the leading
+    ankle landed on average, the share landed ``behind`` the top's centre or further (the back
+    edge, as evaluate's ``big_up_landings``) and the pass rate. Why (session 41): whether the
+    back-edge landings follow the geometry (a reach the walk cannot make) or happen at any gap."""
+    out = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        cs = [c for c in done if lo <= c[key] < hi]
+        if cs:
+            out.append({key: [lo, hi], "climbs": len(cs),
+                        "landing_x_mean": float(np.mean([c["landing_x"] for c in cs])),
+                        "edge_share": float(np.mean([c["landing_x"] <= behind for c in cs])),
+                        "rate": sum(c["outcome"] == "passed" for c in cs) / len(cs)})
+    return out
+
+
+DZ_EDGES = (0.30, 0.34, 0.38, 0.42, 0.46, 0.52)  # m, the step up
+
+
 def _print_outcome(outcome: str, v: dict) -> None:
     print(f"  {outcome}: {v['climbs']} climbs (dz {v['dz_mean']:.2f} m), landed {v['landing_x_mean']:+.3f} m "
           f"(sd {v['landing_x_std']:.3f}) from the top centre, ankle {v['landing_z_mean']:+.3f} m above the top "
@@ -172,6 +200,14 @@ def main() -> None:
         print(f"  [{row['trail_x'][0]:+.2f}, {row['trail_x'][1]:+.2f}): {row['passed']:4d} / {row['climbs']:4d} = "
               f"{row['rate']:.2f}")
     s["pass_rate_by_trail"] = by_trail
+    for key, edges, what in (("gap", GAP_EDGES, "the horizontal distance between the tops' centres (m)"),
+                             ("dz", DZ_EDGES, "the step up (m)")):
+        rows = landing_by(done, edges, key)
+        print(f"by {what}: climbs, mean landing, share at the back edge (<= -0.25 m), pass rate:")
+        for row in rows:
+            print(f"  [{row[key][0]:.2f}, {row[key][1]:.2f}): {row['climbs']:4d}, {row['landing_x_mean']:+.3f} m, "
+                  f"{row['edge_share']:.2f}, {row['rate']:.2f}")
+        s[f"landing_by_{key}"] = rows
     x, v = np.array([c["landing_x"] for c in done]), np.array([c["vx"] for c in done])
     s["landing_x_vs_vx_correlation"] = float(np.corrcoef(x, v)[0, 1]) if len(done) > 2 else None
     t = np.array([c["trail_x"] for c in done])

@@ -130,6 +130,20 @@ def test_climb_pass_rate_by_landing():
     assert rows[0]["landing_x"] == [-0.6, -0.3]
 
 
+def test_climb_landings_by_gap_count_the_back_edge_share_per_bin():
+    ct = _script("climb_torques")
+    done = [{"gap": g, "dz": 0.35, "landing_x": x, "outcome": o} for g, x, o in
+            [(0.62, -0.30, "fell"), (0.64, -0.10, "passed"), (0.66, -0.25, "passed"), (0.90, -0.26, "fell")]]
+    rows = ct.landing_by(done)
+    assert [r["gap"] for r in rows] == [[0.6, 0.65], [0.65, 0.7], [0.8, 1.6]]
+    assert [r["climbs"] for r in rows] == [2, 1, 1]
+    # -0.25 m is at the edge (evaluate's big_up_landings: x <= the back edge)
+    assert [r["edge_share"] for r in rows] == [0.5, 1.0, 1.0]
+    assert [r["rate"] for r in rows] == [0.5, 1.0, 0.0]
+    assert rows[0]["landing_x_mean"] == pytest.approx(-0.20)
+    assert [r["climbs"] for r in ct.landing_by(done, ct.DZ_EDGES, "dz")] == [4]
+
+
 def test_stone_hazard_shape_reads_the_target_and_the_stance_stone():
     """by_shape: the step onto the target and its larger tilt, the same for the stone before it,
     each outcome counted in its (step, tilt) bin."""
