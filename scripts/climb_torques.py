@@ -148,8 +148,9 @@ GAP_EDGES = (0.6, 0.65, 0.7, 0.75, 0.8, 1.6)
 def landing_by(done: list[dict], edges=GAP_EDGES, key: str = "gap", behind: float = -0.25) -> list[dict]:
     """By a per-climb number ``key`` (the tops' ``gap``, ``dz``): the climbs, where the leading
     ankle landed on average, the share landed ``behind`` the top's centre or further (the back
-    edge, as evaluate's ``big_up_landings``) and the pass rate. Why (session 41): whether the
-    back-edge landings follow the geometry (a reach the walk cannot make) or happen at any gap."""
+    edge, as evaluate's ``big_up_landings``), the mean forward speed at arrival and the pass rate.
+    Why (session 41): whether the back-edge landings follow the geometry (a reach the walk cannot
+    make) or happen at any gap."""
     out = []
     for lo, hi in zip(edges[:-1], edges[1:]):
         cs = [c for c in done if lo <= c[key] < hi]
@@ -157,6 +158,7 @@ def landing_by(done: list[dict], edges=GAP_EDGES, key: str = "gap", behind: floa
             out.append({key: [lo, hi], "climbs": len(cs),
                         "landing_x_mean": float(np.mean([c["landing_x"] for c in cs])),
                         "edge_share": float(np.mean([c["landing_x"] <= behind for c in cs])),
+                        "vx_mean": float(np.mean([c["vx"] for c in cs])),
                         "rate": sum(c["outcome"] == "passed" for c in cs) / len(cs)})
     return out
 
@@ -203,10 +205,10 @@ def main() -> None:
     for key, edges, what in (("gap", GAP_EDGES, "the horizontal distance between the tops' centres (m)"),
                              ("dz", DZ_EDGES, "the step up (m)")):
         rows = landing_by(done, edges, key)
-        print(f"by {what}: climbs, mean landing, share at the back edge (<= -0.25 m), pass rate:")
+        print(f"by {what}: climbs, mean landing, share at the back edge (<= -0.25 m), speed at arrival, pass rate:")
         for row in rows:
             print(f"  [{row[key][0]:.2f}, {row[key][1]:.2f}): {row['climbs']:4d}, {row['landing_x_mean']:+.3f} m, "
-                  f"{row['edge_share']:.2f}, {row['rate']:.2f}")
+                  f"{row['edge_share']:.2f}, {row['vx_mean']:.2f} m/s, {row['rate']:.2f}")
         s[f"landing_by_{key}"] = rows
     x, v = np.array([c["landing_x"] for c in done]), np.array([c["vx"] for c in done])
     s["landing_x_vs_vx_correlation"] = float(np.corrcoef(x, v)[0, 1]) if len(done) > 2 else None

@@ -132,15 +132,16 @@ def test_climb_pass_rate_by_landing():
 
 def test_climb_landings_by_gap_count_the_back_edge_share_per_bin():
     ct = _script("climb_torques")
-    done = [{"gap": g, "dz": 0.35, "landing_x": x, "outcome": o} for g, x, o in
-            [(0.62, -0.30, "fell"), (0.64, -0.10, "passed"), (0.66, -0.25, "passed"), (0.90, -0.26, "fell")]]
+    done = [{"gap": g, "dz": 0.35, "landing_x": x, "vx": v, "outcome": o} for g, x, v, o in
+            [(0.62, -0.30, 0.9, "fell"), (0.64, -0.10, 1.5, "passed"), (0.66, -0.25, 1.2, "passed"),
+             (0.90, -0.26, 1.0, "fell")]]
     rows = ct.landing_by(done)
     assert [r["gap"] for r in rows] == [[0.6, 0.65], [0.65, 0.7], [0.8, 1.6]]
     assert [r["climbs"] for r in rows] == [2, 1, 1]
     # -0.25 m is at the edge (evaluate's big_up_landings: x <= the back edge)
     assert [r["edge_share"] for r in rows] == [0.5, 1.0, 1.0]
     assert [r["rate"] for r in rows] == [0.5, 1.0, 0.0]
-    assert rows[0]["landing_x_mean"] == pytest.approx(-0.20)
+    assert rows[0]["landing_x_mean"] == pytest.approx(-0.20) and rows[0]["vx_mean"] == pytest.approx(1.2)
     assert [r["climbs"] for r in ct.landing_by(done, ct.DZ_EDGES, "dz")] == [4]
 
 
