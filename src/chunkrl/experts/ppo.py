@@ -197,7 +197,11 @@ class PPOExpertConfig:
     the tilts raised again after. Session 39 (446.2M -> 457.8M at tilt level 3): on its own stones
     the ordinary stones' hazard fell 26 %, the stone after a big climb's 5 %; level 5 +36.6 +- 35.0
     paired over 300 episodes. Session 40 (457.8M -> 470.8M at tilt level 4): flat on its own
-    stones (hazard 0.0599 -> 0.0598), level 5 +12.3 +- 32.7 paired (docs/humanoid-log.md)."""
+    stones (hazard 0.0599 -> 0.0598), level 5 +12.3 +- 32.7 paired. Session 41's control (the
+    same 11.6M steps from 446.2M on the full grid): at tilt level 3 the ordinary stones' hazard
+    0.0195 against the fork's 0.0170 (71 and 62 of 3,647), the stone after a big climb's 0.163
+    against 0.166; level 5 -47.1 +- 34.6 against the fork. So most of the fork's gain was the
+    extra training, not the tilt cap (docs/humanoid-log.md)."""
 
     def __post_init__(self):
         if self.actor not in ("mlp", "allsteps"):
