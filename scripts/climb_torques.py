@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from chunkrl.envs.humanoid_stones.env import landing_x, leading_foot
+from chunkrl.envs.humanoid_stones.landing import BACK_EDGE
 from chunkrl.envs.humanoid_stones.physics import SENSOR_FEET_POS, SENSOR_ROOT_POS
 from chunkrl.envs.humanoid_stones.probe import add_rollout_args, expert_batch
 
@@ -145,22 +146,19 @@ def pass_rate_by_landing(done: list[dict], edges=LANDING_EDGES, key: str = "land
 GAP_EDGES = (0.6, 0.65, 0.7, 0.75, 0.8, 1.6)
 
 
-def landing_by(done: list[dict], edges=GAP_EDGES, key: str = "gap", behind: float = -0.25) -> list[dict]:
-    """By a per-climb number ``key`` (the tops' ``gap``, ``dz``): the climbs, where the leading
-    ankle landed on average, the share landed ``behind`` the top's centre or further (the back
-    edge, as evaluate's ``big_up_landings``), the mean forward speed at arrival and the pass rate.
-    Why (session 41): whether the back-edge landings follow the geometry (a reach the walk cannot
-    make) or happen at any gap."""
-    out = []
-    for lo, hi in zip(edges[:-1], edges[1:]):
-        cs = [c for c in done if lo <= c[key] < hi]
-        if cs:
-            out.append({key: [lo, hi], "climbs": len(cs),
-                        "landing_x_mean": float(np.mean([c["landing_x"] for c in cs])),
-                        "edge_share": float(np.mean([c["landing_x"] <= behind for c in cs])),
-                        "vx_mean": float(np.mean([c["vx"] for c in cs])),
-                        "rate": sum(c["outcome"] == "passed" for c in cs) / len(cs)})
-    return out
+def landing_by(done: list[dict], edges=GAP_EDGES, key: str = "gap", behind: float = BACK_EDGE) -> list[dict]:
+    """By a per-climb number ``key`` (the tops' ``gap``, ``dz``): ``pass_rate_by_landing``'s rows
+    plus where the leading ankle landed on average, the share landed ``behind`` the top's centre
+    or further (the back edge, as evaluate's ``big_up_landings``) and the mean forward speed at
+    arrival. Why (session 41): whether the back-edge landings follow the geometry (a reach the
+    walk cannot make) or happen at any gap."""
+    rows = pass_rate_by_landing(done, edges, key)
+    for row in rows:
+        cs = [c for c in done if row[key][0] <= c[key] < row[key][1]]
+        row.update(landing_x_mean=float(np.mean([c["landing_x"] for c in cs])),
+                   edge_share=float(np.mean([c["landing_x"] <= behind for c in cs])),
+                   vx_mean=float(np.mean([c["vx"] for c in cs])))
+    return rows
 
 
 DZ_EDGES = (0.30, 0.34, 0.38, 0.42, 0.46, 0.52)  # m, the step up
