@@ -128,17 +128,23 @@ LANDING_EDGES = (-0.6, -0.3, -0.25, -0.2, -0.15, -0.1, 0.3)  # m, the leading an
 TRAIL_EDGES = (-0.4, -0.1, -0.05, 0.0, 0.05, 0.1, 0.4)  # m, the trailing ankle from the low stone's top centre
 
 
-def pass_rate_by_landing(done: list[dict], edges=LANDING_EDGES, key: str = "landing_x") -> list[dict]:
-    """The climbs' pass rate by where the leading ankle landed (forward of the top centre; the top's
-    back edge is at -0.25 m), or by another per-climb number ``key`` (``trail_x``)."""
-    out = []
+def _bins(done: list[dict], edges, key: str):
+    """(lo, hi, the climbs with lo <= c[key] < hi) for each non-empty bin of ``edges``."""
     for lo, hi in zip(edges[:-1], edges[1:]):
         cs = [c for c in done if lo <= c[key] < hi]
         if cs:
-            out.append({key: [lo, hi], "climbs": len(cs),
-                        "passed": sum(c["outcome"] == "passed" for c in cs),
-                        "rate": sum(c["outcome"] == "passed" for c in cs) / len(cs)})
-    return out
+            yield lo, hi, cs
+
+
+def _pass_row(key: str, lo: float, hi: float, cs: list[dict]) -> dict:
+    passed = sum(c["outcome"] == "passed" for c in cs)
+    return {key: [lo, hi], "climbs": len(cs), "passed": passed, "rate": passed / len(cs)}
+
+
+def pass_rate_by_landing(done: list[dict], edges=LANDING_EDGES, key: str = "landing_x") -> list[dict]:
+    """The climbs' pass rate by where the leading ankle landed (forward of the top centre; the top's
+    back edge is at -0.25 m), or by another per-climb number ``key`` (``trail_x``)."""
+    return [_pass_row(key, lo, hi, cs) for lo, hi, cs in _bins(done, edges, key)]
 
 
 # m, the horizontal distance between the tops' centres (the forward offset is clamped to >= 0.625;
@@ -152,13 +158,10 @@ def landing_by(done: list[dict], edges=GAP_EDGES, key: str = "gap", behind: floa
     or further (the back edge, as evaluate's ``big_up_landings``) and the mean forward speed at
     arrival. Why (session 41): whether the back-edge landings follow the geometry (a reach the
     walk cannot make) or happen at any gap."""
-    rows = pass_rate_by_landing(done, edges, key)
-    for row in rows:
-        cs = [c for c in done if row[key][0] <= c[key] < row[key][1]]
-        row.update(landing_x_mean=float(np.mean([c["landing_x"] for c in cs])),
-                   edge_share=float(np.mean([c["landing_x"] <= behind for c in cs])),
-                   vx_mean=float(np.mean([c["vx"] for c in cs])))
-    return rows
+    return [{**_pass_row(key, lo, hi, cs),
+             "landing_x_mean": float(np.mean([c["landing_x"] for c in cs])),
+             "edge_share": float(np.mean([c["landing_x"] <= behind for c in cs])),
+             "vx_mean": float(np.mean([c["vx"] for c in cs]))} for lo, hi, cs in _bins(done, edges, key)]
 
 
 DZ_EDGES = (0.30, 0.34, 0.38, 0.42, 0.46, 0.52)  # m, the step up
@@ -203,7 +206,8 @@ def main() -> None:
     for key, edges, what in (("gap", GAP_EDGES, "the horizontal distance between the tops' centres (m)"),
                              ("dz", DZ_EDGES, "the step up (m)")):
         rows = landing_by(done, edges, key)
-        print(f"by {what}: climbs, mean landing, share at the back edge (<= -0.25 m), speed at arrival, pass rate:")
+        print(f"by {what}: climbs, mean landing, share at the back edge (<= {BACK_EDGE:+.2f} m), speed at arrival, "
+              "pass rate:")
         for row in rows:
             print(f"  [{row[key][0]:.2f}, {row[key][1]:.2f}): {row['climbs']:4d}, {row['landing_x_mean']:+.3f} m, "
                   f"{row['edge_share']:.2f}, {row['vx_mean']:.2f} m/s, {row['rate']:.2f}")
