@@ -1,4 +1,5 @@
-"""The one-foot statics (envs/humanoid_stones/statics.py): the torques it finds must hold the pose."""
+"""The one-foot statics (envs/humanoid_stones/statics.py): the torques it finds must hold the pose; and the
+analysis scripts in scripts/ (climb torques, stone hazard, training pass rates)."""
 
 from __future__ import annotations
 
@@ -166,3 +167,36 @@ def test_stone_hazard_shape_reads_the_target_and_the_stance_stone():
     assert sum(c["attempts"] for row in table.values() for c in row.values()) == 2
     stance = sh.shape_table(shape, np.array([True, False]), 2, 3)
     assert stance["+0.3..+0.6"]["0..6"] == {"attempts": 1, "failures": 1}
+
+
+def test_pass_rates_take_differences_of_the_cumulative_counts_and_restart_with_a_new_env():
+    """Each row's counters are cumulative since its env was made: a window sums row-to-row
+    differences, and a new process (wall_s falls, or a count falls) starts from its own counts."""
+    pr = _script("pass_rates")
+
+    def row(t, wall, passed_top, failed_top):
+        p, f = [10] * 11, [0] * 11
+        p[-1], f[-1] = passed_top, failed_top
+        return {"timesteps": t, "wall_s": wall, "ep_rew_mean": 1000.0, "stones_mean": 10.0,
+                "pitch_passed": p, "pitch_failed": f}
+
+    rows = [{"timesteps": 100, "wall_s": 1.0},  # before climb_mix: no counters, skipped
+            row(200, 2.0, 4, 6),  # first process: its own update 4 / 6 at +40 deg
+            row(300, 3.0, 5, 15),  # + 1 / 9
+            row(400, 1.0, 6, 2),  # a resumed process (wall_s restarts): its own 6 / 2
+            row(500, 2.0, 8, 4)]  # + 2 / 2
+    counts = pr.update_counts(rows)
+    assert [t for t, _, _ in counts] == [200, 300, 400, 500]
+    assert [(p[-1], f[-1]) for _, p, f in counts] == [(4, 6), (1, 9), (6, 2), (2, 2)]
+    assert [p[0] for _, p, _ in counts] == [10, 0, 10, 0]  # the other bins: 10 passes in each process
+    ws = pr.windows(rows, 100, 200)  # (100, 300], (300, 500]
+    assert [w["updates"] for w in ws] == [2, 2]
+    assert [w["pass_rate_by_pitch"][-1] for w in ws] == [5 / 20, 8 / 12]
+    assert ws[0]["pass_rate_by_pitch"][0] == 1.0 and ws[0]["stones"] == 10 * 10 + 20
+    assert ws[1]["pass_rate"] == (100 + 8) / (100 + 12)
+    # summing the rows themselves would count the first process's first update twice
+    assert ws[0]["pass_rate_by_pitch"][-1] != (4 + 5) / (4 + 6 + 5 + 15)
+    # a count that falls with wall_s still rising is also a new env
+    assert [(p[-1], f[-1]) for _, p, f in pr.update_counts([row(1, 1.0, 9, 9), row(2, 2.0, 1, 1)])] == [(9, 9), (1, 1)]
+    with pytest.raises(ValueError, match="window"):
+        pr.windows(rows, 0, 0)
