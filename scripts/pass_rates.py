@@ -5,7 +5,9 @@ pitch bin (-40 .. +40 deg), *cumulative since that env was made* (ppo.py ``_on_r
 A window's pass rate is therefore a sum of row-to-row differences, not of the rows: summing the
 rows would weight each update by everything the env counted before it. A resumed run makes a new
 env, so the counts start again; a row whose ``wall_s`` (seconds since the trainer started) or any
-count falls below the row before's begins a new process, and its counts are its own.
+count falls below the row before's begins a new process, and its counts are its own. Updates that a
+stopped trainer logged past its last checkpoint and the resumed one ran again are both counted: both
+walks drew and passed those stones.
 
 Sessions 35-41 computed these with throw-away snippets; this is the one the fork logs'
 ``pass_rates.txt`` now come from.
