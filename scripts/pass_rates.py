@@ -47,16 +47,16 @@ def windows(rows: list[dict], start: float, width: float) -> list[dict]:
     pass rate overall and per pitch bin, and the rows' mean training return and stones."""
     if width <= 0:
         raise ValueError(f"window must be > 0 steps, got {width}")
-    extra = {int(r["timesteps"]): r for r in rows}
+    counted = [r for r in rows if "pitch_passed" in r]  # update_counts's rows, one to one
     acc: dict[int, list] = {}
-    for t, p, f in update_counts(rows):
+    for r, (t, p, f) in zip(counted, update_counts(rows)):
         if t <= start:
             continue
         a = acc.setdefault(int((t - start - 1) // width), [np.zeros(GRID), np.zeros(GRID), [], []])
         a[0] += p
         a[1] += f
-        a[2].append(extra[t].get("ep_rew_mean"))
-        a[3].append(extra[t].get("stones_mean"))
+        a[2].append(r.get("ep_rew_mean"))  # the row itself: a resume can log the same timesteps twice
+        a[3].append(r.get("stones_mean"))
     out = []
     for b in sorted(acc):
         p, f, ret, stones = acc[b]
