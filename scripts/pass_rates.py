@@ -26,8 +26,8 @@ import numpy as np
 from chunkrl.envs.humanoid_stones.stones import GRID, PITCH_RANGE
 
 
-def update_counts(rows: list[dict]) -> list[tuple[int, np.ndarray, np.ndarray]]:
-    """(timesteps, passed (GRID,), failed (GRID,)) of each row's own update, rows in log order;
+def update_counts(rows: list[dict]) -> list[tuple[dict, np.ndarray, np.ndarray]]:
+    """(row, passed (GRID,), failed (GRID,)) of each row's own update, rows in log order;
     rows without the counters are skipped (and do not break the chain of one process)."""
     out, prev = [], None  # prev: (wall_s, passed, failed) of the last row with counters
     for r in rows:
@@ -37,7 +37,7 @@ def update_counts(rows: list[dict]) -> list[tuple[int, np.ndarray, np.ndarray]]:
         if p.shape != (GRID,) or f.shape != (GRID,):
             raise ValueError(f"row at {r['timesteps']} steps: {GRID} pitch bins expected, got {p.shape}, {f.shape}")
         restarted = prev is None or r["wall_s"] < prev[0] or np.any(p < prev[1]) or np.any(f < prev[2])
-        out.append((int(r["timesteps"]), p if restarted else p - prev[1], f if restarted else f - prev[2]))
+        out.append((r, p if restarted else p - prev[1], f if restarted else f - prev[2]))
         prev = (r["wall_s"], p, f)
     return out
 
@@ -47,9 +47,9 @@ def windows(rows: list[dict], start: float, width: float) -> list[dict]:
     pass rate overall and per pitch bin, and the rows' mean training return and stones."""
     if width <= 0:
         raise ValueError(f"window must be > 0 steps, got {width}")
-    counted = [r for r in rows if "pitch_passed" in r]  # update_counts's rows, one to one
     acc: dict[int, list] = {}
-    for r, (t, p, f) in zip(counted, update_counts(rows)):
+    for r, p, f in update_counts(rows):
+        t = int(r["timesteps"])
         if t <= start:
             continue
         a = acc.setdefault(int((t - start - 1) // width), [np.zeros(GRID), np.zeros(GRID), [], []])

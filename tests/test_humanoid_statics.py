@@ -186,7 +186,7 @@ def test_pass_rates_take_differences_of_the_cumulative_counts_and_restart_with_a
             row(400, 1.0, 6, 2),  # a resumed process (wall_s restarts): its own 6 / 2
             row(500, 2.0, 8, 4)]  # + 2 / 2
     counts = pr.update_counts(rows)
-    assert [t for t, _, _ in counts] == [200, 300, 400, 500]
+    assert [r["timesteps"] for r, _, _ in counts] == [200, 300, 400, 500]
     assert [(p[-1], f[-1]) for _, p, f in counts] == [(4, 6), (1, 9), (6, 2), (2, 2)]
     assert [p[0] for _, p, _ in counts] == [10, 0, 10, 0]  # the other bins: 10 passes in each process
     ws = pr.windows(rows, 100, 200)  # (100, 300], (300, 500]
