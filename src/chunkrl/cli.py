@@ -547,7 +547,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "2500; ALLSTEPS: 1000); on --resume, recorded as a change")
     t.add_argument("--climb-mix", type=float, metavar="F",
                    help="humanoid: share of stones whose pitch is drawn from the steps up steeper than the "
-                        "curriculum level reaches (default 0); on --resume, recorded as a change")
+                        "curriculum level reaches (default 0; no effect at level 5, which draws every pitch bin "
+                        "already: use --adaptive-sampling there); on --resume, recorded as a change")
     t.add_argument("--climb-reach", type=int, metavar="K",
                    help="humanoid, --climb-mix: draw the climbs from the next K pitch bins beyond the level "
                         "(default 0: all, up to +40 deg); on --resume, recorded as a change")
