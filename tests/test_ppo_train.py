@@ -914,9 +914,11 @@ def test_climb_mix_draws_a_share_of_steeper_steps_up_at_the_training_level(tmp_p
     assert venv.task.cell_probs[:, 10].sum() == pytest.approx(0.2) and venv.task.cell_probs[:, 9].sum() > 0.07
 
 
-def test_a_climb_mix_run_logs_the_passes_and_falls_per_pitch_bin(tmp_path):
-    """--climb-mix on --resume: recorded as a change; each train_log row after it carries the
-    env's cumulative passed / failed stones per pitch bin (11 each), none before it. (A 16-unit
+@pytest.mark.parametrize("change", [{"climb_mix": 0.5}, {"adaptive_sampling": True}])
+def test_a_climb_mix_or_adaptive_run_logs_the_passes_and_falls_per_pitch_bin(tmp_path, change):
+    """--climb-mix or --adaptive-sampling on --resume: recorded as a change; each train_log row
+    after it carries the env's cumulative passed / failed stones per pitch bin (11 each), none
+    before it (session 46: an adaptive fork resumed with --climb-mix 0 logged none). (A 16-unit
     policy never leaves the flat start, so the counts themselves are not checked here.)"""
     from dataclasses import replace
 
@@ -925,10 +927,11 @@ def test_a_climb_mix_run_logs_the_passes_and_falls_per_pitch_bin(tmp_path):
     run = tmp_path / "run"
     cfg = replace(preset("humanoid"), hidden=(16,) * 5, n_envs=2, n_steps=64, batch_size=64, n_epochs=1,
                   total_timesteps=128, checkpoint_every=128, eval_episodes=1, progress_eval_every=0,
-                  bf16_trunks=False, curriculum_floor=3)
+                  bf16_trunks=False, curriculum_floor=3, adaptive_sampling=False)
     train_expert(cfg, run, progress=False)
-    train_expert(cfg, run, resume=True, progress=False, total_timesteps=384, climb_mix=0.5)
-    assert read_run_config(run).climb_mix == 0.5
-    assert json.loads((run / "config.json").read_text())["changed"][-1]["climb_mix"] == [0.0, 0.5]
+    train_expert(cfg, run, resume=True, progress=False, total_timesteps=384, **change)
+    (key, value), = change.items()
+    assert getattr(read_run_config(run), key) == value
+    assert json.loads((run / "config.json").read_text())["changed"][-1][key] == [getattr(cfg, key), value]
     rows = [json.loads(x) for x in (run / "train_log.jsonl").read_text().splitlines()]
     assert "pitch_passed" not in rows[0] and all(len(r["pitch_passed"]) == 11 == len(r["pitch_failed"]) for r in rows[1:])

@@ -516,7 +516,9 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
                 rec["visited_offered"], rec["visited_restored"] = self.training_env.get_attr("visited_counts")[0]
             if cfg.landing_bonus:  # cumulative since the env was made: big-step-up arrivals paid, bonus paid
                 rec["landing_climbs"], rec["landing_paid"] = self.training_env.get_attr("landing_counts")[0]
-            if cfg.climb_mix:  # cumulative since the env was made, per pitch bin (-40 .. +40 deg): the climbs' progress
+            # cumulative since the env was made, per pitch bin (-40 .. +40 deg): the climbs' progress wherever the
+            # stones' cells are sampled unevenly (scripts/pass_rates.py reads it)
+            if cfg.climb_mix or cfg.adaptive_sampling:
                 passed, failed = (np.asarray(c).reshape(GRID, GRID).sum(0)
                                   for c in self.training_env.get_attr("cell_outcomes")[0])
                 rec["pitch_passed"], rec["pitch_failed"] = passed.tolist(), failed.tolist()
