@@ -877,7 +877,8 @@ def test_climb_mix_draws_a_share_of_steeper_steps_up_at_the_training_level(tmp_p
     with pytest.raises(ValueError, match="climb_mix"):
         replace(preset("pendulum"), climb_mix=0.1)
     uniform = np.full((GRID, GRID), 1 / GRID ** 2)
-    assert np.allclose(climb_mix_probs(5, 0.3), uniform)  # nothing steeper than level 5
+    with pytest.warns(RuntimeWarning, match="no effect at level 5"):
+        assert np.allclose(climb_mix_probs(5, 0.3), uniform)  # nothing steeper than level 5
     assert np.isclose(climb_mix_probs(2, 0.3).sum(), 1.0)
     frontier = climb_mix_probs(3, 0.3, reach=1).sum(0)  # pitch marginal: bin 9 only beyond level 3
     assert frontier[9] == pytest.approx(0.3) and frontier[10] == 0 and np.allclose(frontier[2:9], 0.1)

@@ -39,6 +39,7 @@ the stones after them. Passed, the pitch bins (-40 .. +40 deg) read 0.45 .. 0.55
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -141,6 +142,11 @@ def climb_mix_probs(level: int, mix: float, reach: int = 0) -> np.ndarray:
     yaw[c - level:c + level + 1] = 1.0 / (2 * level + 1)
     pitch = np.zeros(GRID)
     share = mix if len(steep) else 0.0  # level 5 already draws every pitch bin
+    if mix and not len(steep):
+        # Session 46: the main run trained with climb_mix 0.1 recorded for ~300M steps at level 5,
+        # where it did nothing; say so at run time rather than only in --help.
+        warnings.warn(f"climb_mix {mix} has no effect at level {level}: it already draws every pitch bin",
+                      RuntimeWarning, stacklevel=2)
     pitch[c - level:c + level + 1] = (1.0 - share) / (2 * level + 1)
     if len(steep):
         pitch[steep] = share / len(steep)
