@@ -143,7 +143,7 @@ def climb_mix_probs(level: int, mix: float, reach: int = 0) -> np.ndarray:
     pitch = np.zeros(GRID)
     share = mix if len(steep) else 0.0  # level 5 already draws every pitch bin
     if mix and not len(steep):
-        # Session 46: the main run trained with climb_mix 0.1 recorded for ~300M steps at level 5,
+        # Session 46: the main run kept climb_mix 0.1 recorded for ~180M steps at level 5 (314M-493M),
         # where it did nothing; say so at run time rather than only in --help.
         warnings.warn(f"climb_mix {mix} has no effect at level {level}: it already draws every pitch bin",
                       RuntimeWarning, stacklevel=2)
