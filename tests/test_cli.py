@@ -116,6 +116,32 @@ def test_compare_pairs_two_evaluations_episode_by_episode_and_refuses_other_epis
     assert ">= 2 episodes" in capsys.readouterr().err
 
 
+def test_compare_pools_the_humanoid_stone_failures_over_the_seed_sets(tmp_path, capsys):
+    """Two seed sets per side: ``compare`` sums ``failures_by_last_step`` kind by kind and gives the
+    per-stone rate without the start's fixed flat stones."""
+    def ev(name, seed, returns, big_up, up, start):
+        d = tmp_path / name
+        d.mkdir()
+        table = {"big_up": {"attempts": big_up[1], "failures": big_up[0]}, "up": {"attempts": up[1], "failures": up[0]},
+                 "start": {"attempts": start, "failures": 0}}
+        (d / "eval.json").write_text(json.dumps({
+            "task": "humanoid", "env_id": None, "seed": seed, "episodes": len(returns), "curriculum_level": 5,
+            "executor": "single", "episode_returns": returns, "failures_by_last_step": table}))
+        return str(d)
+
+    before = [ev("b1", 1, [1.0, 2.0, 4.0], (3, 10), (1, 20), 9), ev("b2", 2, [5.0, 1.0], (2, 5), (0, 8), 6)]
+    after = [ev("a1", 1, [2.0, 2.0, 5.0], (1, 10), (2, 25), 9), ev("a2", 2, [6.0, 3.0], (4, 6), (1, 9), 6)]
+    out = tmp_path / "c.json"
+    assert main(["compare", "--before", *before, "--after", *after, "--out", str(out)]) == 0
+    c = json.loads(out.read_text())
+    b, a = c["before_failures_by_last_step"], c["after_failures_by_last_step"]
+    assert b["big_up"] == {"attempts": 15, "failures": 5, "rate": pytest.approx(1 / 3)}
+    assert a["up"] == {"attempts": 34, "failures": 3, "rate": pytest.approx(3 / 34)}
+    assert b["start"]["attempts"] == 15 and b["stones"] == {"attempts": 43, "failures": 6, "rate": pytest.approx(6 / 43)}
+    assert a["stones"]["attempts"] == 50 and a["stones"]["failures"] == 8
+    assert "stones 6/43 -> 8/50" in capsys.readouterr().out
+
+
 def test_evaluate_humanoid_without_policy_runs_the_shipped_expert(tmp_path):
     from chunkrl.shipped import shipped_expert_dir
 

@@ -158,13 +158,31 @@ def cmd_compare(args) -> int:
         if all(key in r for pair in pairs for r in pair):
             out[f"before_{key}"] = sum(b[key] * b["episodes"] for b, _ in pairs) / p.episodes
             out[f"after_{key}"] = sum(a[key] * a["episodes"] for _, a in pairs) / p.episodes
+    if all("failures_by_last_step" in r for pair in pairs for r in pair):
+        for side, i in (("before", 0), ("after", 1)):
+            out[f"{side}_failures_by_last_step"] = _pooled_failures([pair[i]["failures_by_last_step"] for pair in pairs])
     if args.out:
         atomic_write_json(Path(args.out), out)
     print(f"after - before over {p.episodes} paired episodes ({len(pairs)} seed(s)): {p.diff_mean:+.2f} +- "
           f"{p.diff_stderr:.2f} (paired s.e.; unpaired {p.unpaired_diff_stderr:.2f}); before {p.before_mean:.2f}, "
           f"after {p.after_mean:.2f}; correlation {p.correlation:.3f}; after better in {p.after_better_fraction:.1%}"
           + (f"; -> {args.out}" if args.out else ""))
+    if "before_failures_by_last_step" in out:
+        b, a = out["before_failures_by_last_step"], out["after_failures_by_last_step"]
+        print("  failed / attempted stones by the step just taken, before -> after: " + "; ".join(
+            f"{k} {b[k]['failures']}/{b[k]['attempts']} -> {a[k]['failures']}/{a[k]['attempts']}" for k in b))
     return 0
+
+
+def _pooled_failures(tables: list[dict]) -> dict:
+    """``failures_by_last_step`` tables of several evaluations summed kind by kind, plus ``stones``: every
+    kind but the start's fixed flat stones, the per-stone failure rate (sessions 40-47 summed these by hand)."""
+    kinds = sorted({k for t in tables for k in t})
+    pooled = {k: {n: sum(t[k][n] for t in tables if k in t) for n in ("attempts", "failures")} for k in kinds}
+    pooled["stones"] = {n: sum(v[n] for k, v in pooled.items() if k != "start") for n in ("attempts", "failures")}
+    for v in pooled.values():
+        v["rate"] = v["failures"] / v["attempts"] if v["attempts"] else None
+    return pooled
 
 
 def cmd_evaluate(args) -> int:
