@@ -765,3 +765,35 @@ def test_big_up_landings_split_the_climbs_by_where_the_foot_landed():
     summary = EvalResult([passed_on, timed_out], 60.0).summary()
     assert summary["big_up_landings"] == b
     assert "big_up_landings" not in EvalResult([EpisodeLog(1.0, 10, 10, 0, True, 3, dz[:4])], 60.0).summary()
+
+
+def test_a_row_snapshot_replays_the_same_steps_in_another_row_and_another_batch():
+    """probe.take_row / put_row (scripts/climb_rescue.py's premise that a replay at sigma 0 repeats the
+    walk): after loading row 1's snapshot into row 0 and into a row of a fresh batch, the same actions
+    give the same states, targets and rewards as row 1's own continuation; a different action does not."""
+    from chunkrl.envs.humanoid_stones.probe import put_row, take_row
+
+    venv = HumanoidStonesVecEnv(3, seed=5, threads=1, curriculum_level=5)
+    venv.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        venv.step(rng.uniform(-0.1, 0.1, (3, venv.action_space.shape[0])))
+    snap = take_row(venv, 1)
+    other = HumanoidStonesVecEnv(2, seed=9, threads=1, curriculum_level=5)
+    other.reset()
+    put_row(venv, 0, snap)
+    put_row(other, 1, snap)
+    np.testing.assert_array_equal(venv.task.top[0], venv.task.top[1])
+    actions = rng.uniform(-0.1, 0.1, (10, venv.action_space.shape[0]))
+    for a in actions:
+        _, r, done, _ = venv.step(np.stack([a, a, -a]))
+        _, r2, done2, _ = other.step(np.stack([-a, a]))
+        assert not done[:2].any() and r[0] == r[1] == r2[1]
+    np.testing.assert_array_equal(venv.physics.state[0], venv.physics.state[1])
+    np.testing.assert_array_equal(other.physics.state[1], venv.physics.state[1])
+    assert venv.task.target[0] == venv.task.target[1] == other.task.target[1]
+    assert not np.array_equal(other.physics.state[0], venv.physics.state[1])
+    snap[0]["state"][:] = np.nan  # the rows own copies, not the snapshot's arrays
+    assert np.isfinite(venv.physics.state[0]).all()
+    venv.close()
+    other.close()

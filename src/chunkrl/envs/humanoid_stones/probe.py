@@ -34,3 +34,16 @@ def expert_batch(policy: str, level: int, envs: int, seed: int) -> tuple[PPO, Hu
     model = PPO.load(policy, device="cpu")
     env = HumanoidStonesVecEnv(envs, seed=seed, curriculum_level=level, **policy_env_kwargs("humanoid", Path(policy)))
     return model, env
+
+
+def take_row(env: HumanoidStonesVecEnv, i: int) -> tuple[dict, dict]:
+    """A copy of row ``i`` of the batch: physics (state, controls, solver guess, sensors) and task
+    (layout, target, counters), as ``visited.py`` keeps its starts."""
+    return env.physics.get_row(i), env.task.get_row(i)
+
+
+def put_row(env: HumanoidStonesVecEnv, i: int, snap: tuple[dict, dict]) -> None:
+    """Row ``i`` := a snapshot from :func:`take_row` (of this batch or another of the same body)."""
+    physics, task = snap
+    env.physics.set_row(i, {k: v.copy() for k, v in physics.items()})
+    env.task.set_row(i, task)
