@@ -147,12 +147,15 @@ class SearchConfig:
     """Stop once an iteration has this many passes (None: run every iteration)."""
     keep: int = 1
     """Passes returned (the best-scoring over all iterations)."""
+    offset_cost: float = 0.0
+    """Minus this x the sum over steps and joints of the squared offset a replay applied, in its
+    score: among passes, the smallest change to the walk ranks first (a cleaner target to distil)."""
 
     def __post_init__(self):
         if min(self.iterations, self.horizon, self.knot_every, self.elite) < 1 or self.init_std <= 0:
             raise ValueError("iterations, horizon, knot_every and elite must be >= 1 and init_std > 0")
-        if (self.enough is not None and self.enough < 1) or self.keep < 1:
-            raise ValueError("enough must be >= 1 or None, keep >= 1")
+        if (self.enough is not None and self.enough < 1) or self.keep < 1 or self.offset_cost < 0:
+            raise ValueError("enough must be >= 1 or None, keep >= 1, offset_cost >= 0")
 
 
 def search(model, env: HumanoidStonesVecEnv, climb: dict, cfg: SearchConfig, rng: np.random.Generator) -> dict:
@@ -160,7 +163,7 @@ def search(model, env: HumanoidStonesVecEnv, climb: dict, cfg: SearchConfig, rng
     with a knot every ``cfg.knot_every`` steps (an (n_knots, nu) Gaussian, mean 0 and ``init_std``
     at first). Each iteration replays the climb's snapshot in every row of ``env`` with one offset
     per row; the score is +-PASS_SCORE for passing (arriving on stone + 1) or falling, plus the
-    reward collected; the ``elite`` best give the next mean and std (floored at 0.01).
+    reward collected, minus ``offset_cost`` x the squared offsets applied; the ``elite`` best give the next mean and std (floored at 0.01).
 
     -> {"passed_by_iteration": [passes per iteration], "first_pass": the first iteration with a
     pass or None, "passes": the ``cfg.keep`` best-scoring passes, best first, each {"obs": (T,
@@ -188,7 +191,7 @@ def search(model, env: HumanoidStonesVecEnv, climb: dict, cfg: SearchConfig, rng
             action = np.clip(mu + offset[:, step], -1.0, 1.0)
             obs_hist[step], act_hist[step] = obs, action
             obs, reward, dones, _ = env.step(action)
-            score[live] += reward[live]
+            score[live] += reward[live] - cfg.offset_cost * ((action[live] - mu[live]) ** 2).sum(axis=1)
             length[live] += 1
             reached = live & ~dones & (env.task.target >= climb["stone"] + 2)
             ok |= reached
