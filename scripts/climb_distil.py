@@ -86,9 +86,9 @@ def main() -> None:
         if summary["climbs"] != len(climbs):
             raise SystemExit(f"{a.data} came from other climbs ({summary['climbs']}, here {len(climbs)}): "
                              "give the round's --policy, --envs, --steps and --seed")
-        summary = {k: summary[k] for k in ("climbs", "fell", "searched", "passable", "search_wall_s",
-                                           "searched_climbs")}
-        summary["data"] = a.data
+        summary = {"data": a.data, "search_args": summary.get("search_args", summary["args"]),
+                   **{k: summary[k] for k in ("climbs", "fell", "searched", "passable", "search_wall_s",
+                                              "searched_climbs")}}
     else:
         data, summary = gather(a, scfg, model, climbs, visited)
         np.savez(out / "data.npz", **data)
@@ -98,7 +98,7 @@ def main() -> None:
     src = Path(a.policy).parent / "config.json"
     if src.is_file():
         shutil.copy2(src, out / "config.json")
-    summary = {"args": vars(a), **summary, "distil": losses}
+    summary = {"args": vars(a), **summary, "distil": losses}  # in --data mode search_args are the search's
     print(f"passable {summary['passable']} of {summary['searched']}; distil {losses}", flush=True)
     if a.in_sample:
         summary["in_sample"] = in_sample(a, model, climbs, summary["searched_climbs"])
