@@ -7,12 +7,15 @@ batched env and, at each arrival on a stone ``s - 1`` whose next stone ``s`` is 
 m higher, keeps a snapshot of the row (physics and task; the whole layout is drawn at reset, so the
 stones ahead are in it). The climb has *passed* when the walk arrives on ``s + 1`` (the stone after
 the high one) and *fallen* when the episode ends first; climbs cut by the 1000-step limit are
-dropped. Phase 2 loads each snapshot into ``--rollouts`` rows and replays the same policy from it
+dropped (``--lead 0`` takes the snapshot on landing on ``s`` instead, ``--lead 2`` on arriving at ``s - 2``).
+Phase 2 loads each snapshot into ``--rollouts`` rows and replays the same policy from it
 with its mean action plus independent Gaussian noise of each ``--sigma`` (0: the deterministic walk
 again, which must reproduce the phase-1 outcome), for at most ``--horizon`` control steps. Printed:
 per sigma, the replays' pass rate from the failed and from the passed climbs' snapshots, and the
 share of failed climbs that at least one replay passes (``rescued``): a failed climb some replay
-passes is passable from the state the walk was in one stone before it.
+passes is passable from the state the walk was in one stone before it. With ``--search-climbs N``, phase 3
+runs the cross-entropy search for a smooth offset to the actions that passes (``rescue.search``) from the first N
+failed climbs. The pieces are in ``envs/humanoid_stones/rescue.py``.
 
     python scripts/climb_rescue.py --policy src/chunkrl/shipped/humanoid/expert/model.zip --json out.json
 """
@@ -69,6 +72,8 @@ def main() -> None:
     p.add_argument("--sigma", type=float, nargs="+", default=[0.0, 0.045, 0.1, 0.2],
                    help="std of the Gaussian noise added to the mean action in the replays (0: deterministic)")
     p.add_argument("--horizon", type=int, default=300, help="control steps a replay may take to pass")
+    p.add_argument("--lead", type=int, default=1,
+                   help="snapshot this many stones before the high one (0: on landing on it; 2: two stones before)")
     p.add_argument("--replay-envs", type=int, default=128, help="rows of the replay batch")
     p.add_argument("--max-passed", type=int, default=100, help="passed climbs replayed (the first ones), as a control")
     p.add_argument("--search-climbs", type=int, default=0, help="failed climbs searched with the CEM (phase 3)")
@@ -85,7 +90,7 @@ def main() -> None:
         raise SystemExit("--search-std must be > 0")
     torch.set_num_threads(1)
     model, env = expert_batch(a.policy, a.level, a.envs, a.seed)
-    climbs = collect(model, env, a.dz, a.steps)
+    climbs = collect(model, env, a.dz, a.steps, lead=a.lead)
     env.close()
     fell = [c for c in climbs if c["outcome"] == "fell"]
     kept = fell + [c for c in climbs if c["outcome"] == "passed"][:a.max_passed]

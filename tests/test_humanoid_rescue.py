@@ -75,6 +75,16 @@ def test_collect_and_a_deterministic_replay_agree_on_every_climb_of_the_shipped_
     passed = replay(model, replay_env, climbs, 1, 0.0, 300, np.random.default_rng(0))[:, 0]
     replay_env.close()
     assert passed.tolist() == [o == "passed" for o in outcomes]
+    # lead 0: the snapshot is taken on landing on the high stone, so every fall comes after it, and the
+    # snapshot's target is the stone after the high one; lead 2: two stones before
+    for lead, target_offset in ((0, 1), (2, -1)):
+        _, env = expert_batch(str(EXPERT), 5, 12, 999)
+        late = collect(model, env, BIG_STEP_DZ, 500, lead=lead)
+        env.close()
+        assert late and all(c["fell_on_high"] for c in late if c["outcome"] == "fell") == (lead == 0)
+        assert all(c["snap"][1]["target"] == c["stone"] + target_offset for c in late)
+    with pytest.raises(ValueError, match="lead"):
+        collect(model, env, BIG_STEP_DZ, 1, lead=-1)
 
 
 def test_distil_moves_the_actor_toward_the_rescued_actions_and_leaves_the_critic():

@@ -52,12 +52,17 @@ FEATURES = ("up_dz", "up_gap", "up_turn", "next_dz", "next_gap", "next_turn", "l
 at the arrival on ``s - 1``."""
 
 
-def collect(model, env: HumanoidStonesVecEnv, dz_min: float, steps: int, visited: list | None = None) -> list[dict]:
-    """``steps`` deterministic steps of the whole batch from a reset. -> the resolved climbs, each
+def collect(model, env: HumanoidStonesVecEnv, dz_min: float, steps: int, visited: list | None = None,
+            lead: int = 1) -> list[dict]:
+    """``steps`` deterministic steps of the whole batch from a reset, the snapshot taken ``lead``
+    stones before the high stone (1: on arriving at s - 1; 0: on arriving at s itself; 2: at s - 2).
+    -> the resolved climbs, each
     {"snap", "stone" (s), "outcome" ("passed" / "fell"), "fell_on_high" (the fall came after arriving
     on s), "id" (its index in the order the climbs began), and FEATURES}. ``visited``: if a list,
     each step's (observations, mean actions, climb ids) are appended to it: float32 copies and, per
     row, the id of the climb the row is in at that step (-1: none), the states the walk visits."""
+    if lead < 0:
+        raise ValueError(f"lead must be >= 0, got {lead}")
     open_climb: list[dict | None] = [None] * env.num_envs
     began = 0
     done_climbs = []
@@ -85,8 +90,8 @@ def collect(model, env: HumanoidStonesVecEnv, dz_min: float, steps: int, visited
                 c["outcome"], c["fell_on_high"] = "passed", False
                 done_climbs.append(c)
                 open_climb[i] = c = None
-            top, s = env.task.top[i], target  # arrived on s - 1: is the next stone a big step up?
-            if c is None and s < len(top) - 1 and top[s, 2] - top[s - 1, 2] > dz_min:
+            top, s = env.task.top[i], target + lead - 1  # arrived on target - 1: is stone s a big step up?
+            if c is None and 1 <= s < len(top) - 1 and top[s, 2] - top[s - 1, 2] > dz_min:
                 open_climb[i] = {"snap": take_row(env, i), "stone": int(s), "id": began, **geometry(env.task, i, s),
                                  "vx": float(obs[i, 1])}
                 began += 1
