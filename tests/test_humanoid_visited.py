@@ -89,3 +89,53 @@ def test_visited_starts_are_a_humanoid_setting():
     with pytest.raises(ValueError, match="humanoid"):
         replace(preset("pendulum"), visited_starts=0.2)
     assert replace(preset("humanoid"), visited_starts=0.5).visited_config().share == 0.5
+
+
+def test_failed_climbs_keep_only_the_snapshots_before_a_big_step_up_that_then_fell():
+    """failed_climbs: an arrival one stone before a big step up is held as the row's pending climb;
+    it is kept when the row then falls, dropped when it arrives on the stone after the high one or
+    ends by the time limit; arrivals before other stones are never kept. The vec env resolves its
+    rows' climbs on their episodes' ends."""
+    from dataclasses import replace
+
+    from chunkrl.envs.humanoid_stones.landing import BIG_STEP_DZ
+    from chunkrl.experts.ppo import preset
+
+    env = HumanoidStonesVecEnv(2, seed=0, curriculum_level=0, threads=1)
+    env.reset()
+    top = env.task.top
+    top[:, :, 2] = 0.0
+    top[:, 6, 2] = BIG_STEP_DZ + 0.05  # stone 6 is a big step up from stone 5
+    ring = VisitedStarts(VisitedStartsConfig(share=0.5, min_target=2, failed_climbs=True), seed=0)
+
+    def arrive(i, target, steps):
+        env.task.target[i], env.task.steps[i] = target, steps
+        ring.offer(env.physics, env.task, np.array([i]))
+
+    arrive(0, 5, 1)  # before stone 5, flat: nothing held
+    assert not ring.pending
+    arrive(0, 6, 2)  # arrived on 5, the next stone (6) is the big step up: held
+    arrive(1, 6, 3)
+    assert set(ring.pending) == {0, 1} and ring.snapshots == []
+    arrive(0, 7, 4)  # on the high stone: still pending
+    ring.resolve(np.array([0, 1]), np.array([True, False]))  # row 0 fell, row 1 ran out of time
+    assert [int(row["steps"]) for _, row in ring.snapshots] == [2] and not ring.pending
+    arrive(1, 6, 5)
+    arrive(1, 7, 6)
+    arrive(1, 8, 7)  # arrived on 7, past the climb: dropped, nothing kept
+    ring.resolve(np.array([1]), np.array([True]))
+    assert [int(row["steps"]) for _, row in ring.snapshots] == [2] and ring.offered == 1
+    with pytest.raises(ValueError, match="visited_starts"):
+        replace(preset("humanoid"), visited_failed_climbs=True)
+    assert replace(preset("humanoid"), visited_starts=0.3, visited_failed_climbs=True).visited_config().failed_climbs
+    # the vec env resolves on the episode end: a row forced to fall keeps its pending climb
+    venv = HumanoidStonesVecEnv(1, seed=0, curriculum_level=0, threads=1,
+                                visited=VisitedStartsConfig(share=0.5, min_target=2, failed_climbs=True))
+    venv.reset()
+    venv.visited.pending[0] = (6, (venv.physics.get_row(0), venv.task.get_row(0)))
+    for _ in range(300):
+        _, _, dones, infos = venv.step(np.zeros((1, venv.action_space.shape[0])))
+        if dones[0]:
+            break
+    assert dones[0] and not infos[0]["TimeLimit.truncated"]
+    assert len(venv.visited.snapshots) == 1 and not venv.visited.pending

@@ -85,6 +85,7 @@ def cmd_train_expert(args) -> int:
                        learning_rate=args.learning_rate, lr_min=args.lr_min,
                        action_std_reset=args.reset_action_std, visited_starts=args.visited_starts,
                        visited_min_target=args.visited_min_target,
+                       visited_failed_climbs=args.visited_failed_climbs,
                        curriculum_ceiling=args.curriculum_ceiling,
                        curriculum_threshold=args.curriculum_threshold, climb_mix=args.climb_mix,
                        climb_reach=args.climb_reach, body=args.body, landing_bonus=args.landing_bonus,
@@ -603,6 +604,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--visited-min-target", type=int, metavar="K",
                    help="humanoid, --visited-starts: snapshots from arrivals whose new target is stone K or "
                         "later (default 5: two drawn stones behind); on --resume, recorded as a change")
+    t.add_argument("--visited-failed-climbs", action=argparse.BooleanOptionalAction, default=None,
+                   help="humanoid, --visited-starts: keep only the snapshots one stone before a big step up the "
+                        "training walk then failed (visited.py, why); on --resume, recorded as a change")
     t.add_argument("--normalize-reward", action="store_true",
                    help="train on rewards scaled by the running return std (V_o is scaled back on load)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -162,6 +162,9 @@ class PPOExpertConfig:
     ``visited_min_target`` stones or more behind it (envs/humanoid_stones/visited.py, why: the walk's
     hazard per stone grows with the drawn stones behind it, the states training sees least)."""
     visited_min_target: int = 5
+    visited_failed_climbs: bool = False
+    """Humanoid, with ``visited_starts``: restore only states one stone before a big step up that the
+    training walk then failed (visited.py ``VisitedStartsConfig.failed_climbs``, why there)."""
     climb_mix: float = 0.0
     """Humanoid: the share of stones (after the flat start) whose pitch comes from the bins steeper
     up than the curriculum level reaches (envs/humanoid_stones/curriculum.py ``climb_mix_probs``,
@@ -250,6 +253,8 @@ class PPOExpertConfig:
         if self.visited_starts and self.task != "humanoid":
             raise ValueError(f"visited_starts is a humanoid setting, not {self.task!r}'s")
         self.visited_config()  # validates the visited-start settings
+        if self.visited_failed_climbs and not self.visited_starts:
+            raise ValueError("visited_failed_climbs selects visited starts: it needs visited_starts > 0")
         if tilt_caps(self.tilt_level) and not (self.task == "humanoid" and self.curriculum):
             raise ValueError("tilt_level needs the humanoid's curriculum (curriculum=True)")
         if self.landing_bonus and self.task != "humanoid":
@@ -300,7 +305,8 @@ class PPOExpertConfig:
     def visited_config(self):
         from chunkrl.envs.humanoid_stones.visited import VisitedStartsConfig
 
-        return VisitedStartsConfig(self.visited_starts, self.visited_min_target)
+        return VisitedStartsConfig(self.visited_starts, self.visited_min_target,
+                                   failed_climbs=self.visited_failed_climbs)
 
     def landing_config(self):
         from chunkrl.envs.humanoid_stones.landing import LandingBonusConfig
@@ -785,6 +791,7 @@ RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_lev
                     "adaptive_normalise", "adaptive_target", "adaptive_sharpness", "ent_coef", "mirror_coef",
                     "mirror_fraction", "n_epochs", "curriculum_floor", "gamma", "gae_lambda", "observe_behind",
                     "learning_rate", "lr_min", "action_std_reset", "visited_starts", "visited_min_target",
+                    "visited_failed_climbs",
                     "curriculum_ceiling", "curriculum_threshold", "climb_mix", "climb_reach", "termination", "body",
                     "step_point", "speed_penalty", "start", "landing_bonus", "tilt_level")
 """Settings a resumed run may change (each change is recorded in its config.json)."""

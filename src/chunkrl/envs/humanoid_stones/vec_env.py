@@ -102,6 +102,8 @@ class HumanoidStonesVecEnv(VecEnv):
             reward[arrived] += bonus
             for i in np.flatnonzero(bonus):
                 infos[arrived[i]]["landing_bonus"] = float(bonus[i])
+        if self.visited is not None and dones.any():  # failed climbs kept before the rows reset
+            self.visited.resolve(np.flatnonzero(dones), fell[dones])
         for i in np.flatnonzero(dones):
             infos[i]["terminal_observation"] = obs[i].copy()
             infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not fell[i])

@@ -33,6 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from chunkrl.envs.humanoid_stones.landing import BIG_STEP_DZ
+
 
 @dataclass(frozen=True)
 class VisitedStartsConfig:
@@ -43,6 +45,12 @@ class VisitedStartsConfig:
     are the flat start, so 5: two drawn stones behind)."""
     capacity: int = 2048
     """Snapshots kept (a ring: the newest replace the oldest; ~8 kB each)."""
+    failed_climbs: bool = False
+    """Keep only the snapshots taken on arrival one stone before a big step up (> BIG_STEP_DZ)
+    that the training walk then failed (fell before arriving on the stone after the high one).
+    Why (session 48, ``scripts/climb_rescue.py``): a failed climb is settled a stone ahead, and
+    from there the walk's own noise passes it one replay in 20, so these are the states whose
+    outcome PPO can still change and rarely meets."""
 
     def __post_init__(self):
         if not 0.0 <= self.share < 1.0:
@@ -60,19 +68,43 @@ class VisitedStarts:
         self.snapshots: list[tuple[dict, dict]] = []
         self._next = 0
         self.offered = self.restored = 0
+        self.pending: dict[int, tuple[int, tuple[dict, dict]]] = {}
+        """failed_climbs: per row, (the high stone, the snapshot) of the climb it is on."""
+
+    def _keep(self, snap: tuple[dict, dict]) -> None:
+        if len(self.snapshots) < self.config.capacity:
+            self.snapshots.append(snap)
+        else:
+            self.snapshots[self._next] = snap
+        self._next = (self._next + 1) % self.config.capacity
+        self.offered += 1
 
     def offer(self, physics, task, rows: np.ndarray) -> None:
-        """Keep a copy of each row in ``rows`` (rows that have just arrived at a stone)."""
+        """Keep a copy of each row in ``rows`` (rows that have just arrived at a stone); with
+        ``failed_climbs``, hold it as the row's pending climb when the next stone is a big step up
+        (kept by :meth:`resolve` if the row then falls) and drop a pending climb passed."""
         for i in rows:
-            if task.target[i] < self.config.min_target:
+            i = int(i)
+            s = int(task.target[i])
+            if self.config.failed_climbs:
+                if i in self.pending and s >= self.pending[i][0] + 2:  # arrived on the stone after the high one
+                    del self.pending[i]
+                top = task.top[i]
+                if (i not in self.pending and s >= self.config.min_target and s < len(top) - 1
+                        and top[s, 2] - top[s - 1, 2] > BIG_STEP_DZ):
+                    self.pending[i] = (s, (physics.get_row(i), task.get_row(i)))
                 continue
-            snap = (physics.get_row(int(i)), task.get_row(int(i)))
-            if len(self.snapshots) < self.config.capacity:
-                self.snapshots.append(snap)
-            else:
-                self.snapshots[self._next] = snap
-            self._next = (self._next + 1) % self.config.capacity
-            self.offered += 1
+            if s < self.config.min_target:
+                continue
+            self._keep((physics.get_row(i), task.get_row(i)))
+
+    def resolve(self, rows: np.ndarray, fell: np.ndarray) -> None:
+        """Rows ``rows`` have just ended their episodes (before their resets), ``fell`` (same
+        length, bool) where by a fall: a failed pending climb is kept, every pending one dropped."""
+        for i, f in zip(rows, fell):
+            climb = self.pending.pop(int(i), None)
+            if climb is not None and f:
+                self._keep(climb[1])
 
     def maybe_restore(self, physics, task, i: int) -> bool:
         """With probability ``share`` (and a snapshot to draw), make row ``i`` a copy of a random
