@@ -44,6 +44,6 @@ def take_row(env: HumanoidStonesVecEnv, i: int) -> tuple[dict, dict]:
 
 def put_row(env: HumanoidStonesVecEnv, i: int, snap: tuple[dict, dict]) -> None:
     """Row ``i`` := a snapshot from :func:`take_row` (of this batch or another of the same body)."""
-    physics, task = snap
-    env.physics.set_row(i, {k: v.copy() for k, v in physics.items()})
+    physics, task = snap  # set_row assigns into the batch's arrays: the row gets copies, the snapshot stays
+    env.physics.set_row(i, physics)
     env.task.set_row(i, task)
