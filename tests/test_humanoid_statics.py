@@ -1,7 +1,9 @@
 """The one-foot statics (envs/humanoid_stones/statics.py): the torques it finds must hold the pose; and the
-analysis scripts in scripts/ (climb torques, stone hazard, training pass rates)."""
+analysis scripts in scripts/ (climb torques, stone hazard, training pass rates, the fork evaluation)."""
 
 from __future__ import annotations
+
+import json
 
 import mujoco
 import numpy as np
@@ -200,3 +202,24 @@ def test_pass_rates_take_differences_of_the_cumulative_counts_and_restart_with_a
     assert [(p[-1], f[-1]) for _, p, f in pr.update_counts([row(1, 1.0, 9, 9), row(2, 2.0, 1, 1)])] == [(9, 9), (1, 1)]
     with pytest.raises(ValueError, match="window"):
         pr.windows(rows, 0, 0)
+
+
+def test_fork_eval_names_the_shipped_experts_committed_evaluations_and_refuses_a_missing_baseline(tmp_path,
+                                                                                                   monkeypatch):
+    from pathlib import Path
+
+    fe = _script("fork_eval")
+    repo = Path(__file__).resolve().parents[1]
+    # The driver pairs against these by name: every one must be a committed evaluation with the seed and the episode
+    # count the name promises, or the comparison pairs the wrong episodes.
+    for lv in (1, 2, 3, 4, 5):
+        ev = json.loads((repo / fe.level_dir("std045-492.8M", lv) / "eval.json").read_text())
+        assert (ev["curriculum_level"], ev["seed"], ev["episodes"]) == (lv, fe.LEVEL_SEED, fe.LEVEL_EPISODES)
+    for s in fe.L5_SEEDS:
+        ev = json.loads((repo / fe.l5_dir("std045-492.8M", s) / "eval.json").read_text())
+        assert (ev["curriculum_level"], ev["seed"], ev["episodes"]) == (5, s, fe.L5_EPISODES)
+    monkeypatch.chdir(repo)
+    with pytest.raises(SystemExit, match="no policy"):
+        fe.main(["--policy", str(tmp_path / "none.zip"), "--name", "x"])
+    with pytest.raises(SystemExit, match="lacks"):
+        fe.main(["--policy", str(repo / "README.md"), "--name", "x", "--base", "no-such-run"])
