@@ -299,8 +299,16 @@ def from_callable(fn: Callable[[np.ndarray], np.ndarray], env: gym.Env, gamma: f
 # ---- chunkrl expert directories -------------------------------------------------------
 
 def load_expert(path: str | Path, env: gym.Env | None = None) -> Expert:
-    """An expert from a chunkrl expert dir (``model.zip`` + optional fitted V_o) or a .zip."""
+    """An expert from a chunkrl expert dir (``model.zip`` + optional fitted V_o), a climb-switch dir
+    (``switch.json``, experts/switch.py) or a .zip."""
     path = Path(path)
+    if path.is_dir() and (path / "switch.json").is_file():
+        from chunkrl.experts.switch import load_switch
+
+        expert = load_switch(path)
+        if env is not None:
+            expert.check_env(env)
+        return expert
     if path.is_dir():
         zip_path = path / "model.zip"
         if not zip_path.is_file():

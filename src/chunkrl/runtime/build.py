@@ -80,6 +80,9 @@ def policy_body(policy: Path) -> str | None:
     folder = policy if policy.is_dir() else policy.parent
     if (folder / "manifest.json").is_file():
         return json.loads((folder / "manifest.json").read_text()).get("env_kwargs", {}).get("body")
+    if (folder / "switch.json").is_file():  # a climb switch (experts/switch.py) walks on its base's body
+        base = Path(json.loads((folder / "switch.json").read_text()).get("base", ""))
+        return policy_body(base if base.is_absolute() else folder / base)
     path = folder / "config.json"
     if not path.is_file():
         return None

@@ -1,0 +1,116 @@
+"""A humanoid expert that hands the big steps up to a climb specialist (session 49).
+
+Why: session 48 (``scripts/climb_rescue.py``) found a failed big step up settled on arrival one stone before the high
+stone, and most of those failures passable by a searched correction; but six fine-tuning arms of the whole walk from
+492.8M (std, learning-rate floor, adaptive sampling, restarts at the failed climbs) moved nothing at level 5, each held
+to a learning rate that keeps the rest of the walk. A specialist fine-tuned on the climbs alone may forget the rest of
+the walk, because it only acts while a climb is under way: this module is that switch.
+
+The window is read off one observation (the 65-value one, ``observe_behind``): the target stone's top stands more than
+``rise`` above the top of the stone behind it, i.e. the walk is stepping from the stone before a big step up onto the
+high stone (``BIG_STEP_DZ``, the climbs ``visited.py``'s ``failed_climbs`` restarts at). Both dz values are relative to
+the root, so their difference is the step's rise exactly, whatever the root does. The switch is stateless, so the
+composite is an :class:`~chunkrl.experts.expert.Expert` like any other (the chunk learners and ``evaluate`` use it
+unchanged).
+
+A directory holding ``switch.json`` is such an expert for :func:`~chunkrl.experts.expert.load_expert`::
+
+    {"base": "training/humanoid-walker3d", "climb": "training/humanoid-climbspec", "rise": 0.3}
+
+(paths relative to the directory, or absolute).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from chunkrl.envs.humanoid_stones.landing import BIG_STEP_DZ
+from chunkrl.envs.humanoid_stones.task import OBS_DIM_BEHIND, OBS_ROBOT
+from chunkrl.errors import ChunkRLError
+from chunkrl.experts.expert import Expert
+
+TARGET_DZ = OBS_ROBOT + 2  # the target stone's dz (top minus root), _observe's slot k = 0
+BEHIND_DZ = OBS_ROBOT + 5 * 2 + 2  # the stone behind the target's dz, the slot after the two targets
+SWITCH_FILE = "switch.json"
+
+
+@dataclass(frozen=True)
+class ClimbSwitchConfig:
+    rise: float = BIG_STEP_DZ
+    """The climb window: the target's top more than this above the stone behind it (m)."""
+
+    def __post_init__(self):
+        if not 0.0 < self.rise < 1.0:
+            raise ValueError(f"rise must be in (0, 1) m, got {self.rise}")
+
+
+def climb_window(obs: np.ndarray, cfg: ClimbSwitchConfig) -> np.ndarray:
+    """(B, 65) observations -> (B,) bool: the walk is stepping onto a big step up."""
+    obs = np.asarray(obs)
+    if obs.ndim != 2 or obs.shape[1] != OBS_DIM_BEHIND:
+        raise ValueError(f"the climb switch reads the stone behind the target: wants obs (B, {OBS_DIM_BEHIND}), "
+                         f"got {obs.shape}")
+    return obs[:, TARGET_DZ] - obs[:, BEHIND_DZ] > cfg.rise
+
+
+def _where(window: np.ndarray, climb: np.ndarray, base: np.ndarray) -> np.ndarray:
+    return np.where(window.reshape((-1,) + (1,) * (base.ndim - 1)), climb, base)
+
+
+def switching_expert(base: Expert, climb: Expert, cfg: ClimbSwitchConfig = ClimbSwitchConfig()) -> Expert:
+    """``climb``'s actions inside the climb window, ``base``'s elsewhere; V_o and ``actor`` are the base's.
+
+    The composite keeps the base's value function (what the chunk runtime's Eq. 5.1 check reads) and no single
+    ``actor`` network to bootstrap from or export, since no one network gives its actions.
+    """
+    for name, e in (("base", base), ("climb", climb)):
+        if e.obs_dim != OBS_DIM_BEHIND:
+            raise ChunkRLError(f"the climb switch needs experts observing {OBS_DIM_BEHIND} values; the {name} expert "
+                               f"({e.source}) observes {e.obs_dim}")
+    if climb.act_dim != base.act_dim or not (np.array_equal(climb.act_low, base.act_low)
+                                             and np.array_equal(climb.act_high, base.act_high)):
+        raise ChunkRLError(f"the climb expert ({climb.source}) and the base ({base.source}) act differently")
+
+    def det(obs):
+        w = climb_window(obs, cfg)
+        out = base.act(obs)
+        if w.any():
+            out[w] = climb.act(obs[w])
+        return out
+
+    sto = None
+    if base.stochastic_fn is not None and climb.stochastic_fn is not None:
+        def sto(obs, rng):
+            w = climb_window(obs, cfg)
+            return _where(w, climb.sample(obs, rng), base.sample(obs, rng))
+
+    return replace(base, deterministic_fn=det, stochastic_fn=sto, actor=None,
+                   source=f"switch(base={base.source}, climb={climb.source}, rise={cfg.rise})",
+                   meta={**base.meta, "switch": {"base": base.source, "climb": climb.source, "rise": cfg.rise}})
+
+
+def load_switch(path: str | Path) -> Expert:
+    """The composite expert a directory's ``switch.json`` describes."""
+    from chunkrl.experts.expert import load_expert
+
+    path = Path(path)
+    try:
+        spec = json.loads((path / SWITCH_FILE).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ChunkRLError(f"cannot read {path / SWITCH_FILE}: {exc.__class__.__name__}: {exc}") from None
+    missing = {"base", "climb"} - set(spec)
+    unknown = set(spec) - {"base", "climb", "rise"}
+    if missing or unknown:
+        raise ChunkRLError(f"{path / SWITCH_FILE} needs 'base' and 'climb' (and optionally 'rise'); "
+                           f"missing {sorted(missing)}, unknown {sorted(unknown)}")
+
+    def resolve(p: str) -> Path:
+        q = Path(p)
+        return q if q.is_absolute() else path / q
+
+    cfg = ClimbSwitchConfig(rise=float(spec.get("rise", BIG_STEP_DZ)))
+    return switching_expert(load_expert(resolve(spec["base"])), load_expert(resolve(spec["climb"])), cfg)
