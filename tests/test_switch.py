@@ -38,6 +38,11 @@ def test_the_window_is_the_rise_of_the_target_over_the_stone_behind():
     obs[:, BEHIND_DZ] = [-0.95, -0.89, -0.60, -0.95]
     np.testing.assert_array_equal(climb_window(obs, ClimbSwitchConfig()), [True, False, False, True])
     np.testing.assert_array_equal(climb_window(obs, ClimbSwitchConfig(rise=0.5)), [False, False, False, True])
+    # hold: also while the root is still low over the stone behind (rows 1 and 2: 0.89 and 0.60 m above it)
+    np.testing.assert_array_equal(climb_window(obs, ClimbSwitchConfig(hold=0.9)), [True, True, True, True])
+    np.testing.assert_array_equal(climb_window(obs, ClimbSwitchConfig(hold=0.7)), [True, False, True, True])
+    with pytest.raises(ValueError, match="hold"):
+        ClimbSwitchConfig(hold=-1.0)
     with pytest.raises(ValueError, match="65"):
         climb_window(np.zeros((2, OBS_DIM)), ClimbSwitchConfig())
     with pytest.raises(ValueError):

@@ -17,7 +17,7 @@ A directory holding ``switch.json`` is such an expert for :func:`~chunkrl.expert
 
     {"base": "training/humanoid-walker3d", "climb": "training/humanoid-climbspec", "rise": 0.3}
 
-(paths relative to the directory, or absolute).
+(paths relative to the directory, or absolute; an optional ``"hold"`` is :class:`ClimbSwitchConfig`'s).
 """
 
 from __future__ import annotations
@@ -42,10 +42,20 @@ SWITCH_FILE = "switch.json"
 class ClimbSwitchConfig:
     rise: float = BIG_STEP_DZ
     """The climb window: the target's top more than this above the stone behind it (m)."""
+    hold: float | None = None
+    """Also while the stone behind the target stands less than this below the root (m). Why: the target advances
+    after 2 steps of contact with it, so the first window ends as the foot lands on the high stone, and most failed
+    climbs fall after that (session 48: 225 of 297 on the high stone). The stone behind's rise over the one before it
+    is not observed, so this reads the climb off the root still being low over the stone just climbed: on a level-5
+    walk of the shipped expert (40 rows x 700 steps) the root stands 1.21 m above the stone behind (median; 5-95 %
+    1.03-1.27 m) except after a big step up (median 1.04 m); hold 1.05 takes 52 % of the steps after a big step up and
+    6 % of the others."""
 
     def __post_init__(self):
         if not 0.0 < self.rise < 1.0:
             raise ValueError(f"rise must be in (0, 1) m, got {self.rise}")
+        if self.hold is not None and not 0.0 < self.hold < 2.0:
+            raise ValueError(f"hold must be in (0, 2) m, got {self.hold}")
 
 
 def climb_window(obs: np.ndarray, cfg: ClimbSwitchConfig) -> np.ndarray:
@@ -54,7 +64,10 @@ def climb_window(obs: np.ndarray, cfg: ClimbSwitchConfig) -> np.ndarray:
     if obs.ndim != 2 or obs.shape[1] != OBS_DIM_BEHIND:
         raise ValueError(f"the climb switch reads the stone behind the target: wants obs (B, {OBS_DIM_BEHIND}), "
                          f"got {obs.shape}")
-    return obs[:, TARGET_DZ] - obs[:, BEHIND_DZ] > cfg.rise
+    window = obs[:, TARGET_DZ] - obs[:, BEHIND_DZ] > cfg.rise
+    if cfg.hold is not None:
+        window |= obs[:, BEHIND_DZ] > -cfg.hold
+    return window
 
 
 def _where(window: np.ndarray, climb: np.ndarray, base: np.ndarray) -> np.ndarray:
@@ -89,8 +102,9 @@ def switching_expert(base: Expert, climb: Expert, cfg: ClimbSwitchConfig = Climb
             return _where(w, climb.sample(obs, rng), base.sample(obs, rng))
 
     return replace(base, deterministic_fn=det, stochastic_fn=sto, actor=None,
-                   source=f"switch(base={base.source}, climb={climb.source}, rise={cfg.rise})",
-                   meta={**base.meta, "switch": {"base": base.source, "climb": climb.source, "rise": cfg.rise}})
+                   source=f"switch(base={base.source}, climb={climb.source}, rise={cfg.rise}, hold={cfg.hold})",
+                   meta={**base.meta, "switch": {"base": base.source, "climb": climb.source, "rise": cfg.rise,
+                                                 "hold": cfg.hold}})
 
 
 def load_switch(path: str | Path) -> Expert:
@@ -103,14 +117,15 @@ def load_switch(path: str | Path) -> Expert:
     except (OSError, json.JSONDecodeError) as exc:
         raise ChunkRLError(f"cannot read {path / SWITCH_FILE}: {exc.__class__.__name__}: {exc}") from None
     missing = {"base", "climb"} - set(spec)
-    unknown = set(spec) - {"base", "climb", "rise"}
+    unknown = set(spec) - {"base", "climb", "rise", "hold"}
     if missing or unknown:
-        raise ChunkRLError(f"{path / SWITCH_FILE} needs 'base' and 'climb' (and optionally 'rise'); "
+        raise ChunkRLError(f"{path / SWITCH_FILE} needs 'base' and 'climb' (and optionally 'rise', 'hold'); "
                            f"missing {sorted(missing)}, unknown {sorted(unknown)}")
 
     def resolve(p: str) -> Path:
         q = Path(p)
         return q if q.is_absolute() else path / q
 
-    cfg = ClimbSwitchConfig(rise=float(spec.get("rise", BIG_STEP_DZ)))
+    hold = spec.get("hold")
+    cfg = ClimbSwitchConfig(rise=float(spec.get("rise", BIG_STEP_DZ)), hold=None if hold is None else float(hold))
     return switching_expert(load_expert(resolve(spec["base"])), load_expert(resolve(spec["climb"])), cfg)
