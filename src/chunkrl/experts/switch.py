@@ -70,10 +70,6 @@ def climb_window(obs: np.ndarray, cfg: ClimbSwitchConfig) -> np.ndarray:
     return window
 
 
-def _where(window: np.ndarray, climb: np.ndarray, base: np.ndarray) -> np.ndarray:
-    return np.where(window.reshape((-1,) + (1,) * (base.ndim - 1)), climb, base)
-
-
 def switching_expert(base: Expert, climb: Expert, cfg: ClimbSwitchConfig = ClimbSwitchConfig()) -> Expert:
     """``climb``'s actions inside the climb window, ``base``'s elsewhere; V_o and ``actor`` are the base's.
 
@@ -89,17 +85,21 @@ def switching_expert(base: Expert, climb: Expert, cfg: ClimbSwitchConfig = Climb
         raise ChunkRLError(f"the climb expert ({climb.source}) and the base ({base.source}) act differently")
 
     def det(obs):
-        w = climb_window(obs, cfg)
-        out = base.act(obs)
-        if w.any():
-            out[w] = climb.act(obs[w])
-        return out
+        return _switched(obs, base.act, climb.act)
 
     sto = None
     if base.stochastic_fn is not None and climb.stochastic_fn is not None:
         def sto(obs, rng):
-            w = climb_window(obs, cfg)
-            return _where(w, climb.sample(obs, rng), base.sample(obs, rng))
+            return _switched(obs, lambda o: base.sample(o, rng), lambda o: climb.sample(o, rng))
+
+    def _switched(obs, base_fn, climb_fn):
+        # each expert is queried on its own rows only (the climb window is a few % of a walk's steps)
+        w = climb_window(obs, cfg)
+        out = np.empty((len(obs), base.act_dim), np.float32)
+        for rows, fn in ((~w, base_fn), (w, climb_fn)):
+            if rows.any():
+                out[rows] = fn(obs[rows])
+        return out
 
     return replace(base, deterministic_fn=det, stochastic_fn=sto, actor=None,
                    source=f"switch(base={base.source}, climb={climb.source}, rise={cfg.rise}, hold={cfg.hold})",
@@ -107,10 +107,8 @@ def switching_expert(base: Expert, climb: Expert, cfg: ClimbSwitchConfig = Climb
                                                  "hold": cfg.hold}})
 
 
-def load_switch(path: str | Path) -> Expert:
-    """The composite expert a directory's ``switch.json`` describes."""
-    from chunkrl.experts.expert import load_expert
-
+def read_switch(path: str | Path) -> tuple[Path, Path, ClimbSwitchConfig]:
+    """(base path, climb path, config) from a directory's ``switch.json``; paths relative to the directory."""
     path = Path(path)
     try:
         spec = json.loads((path / SWITCH_FILE).read_text())
@@ -128,4 +126,12 @@ def load_switch(path: str | Path) -> Expert:
 
     hold = spec.get("hold")
     cfg = ClimbSwitchConfig(rise=float(spec.get("rise", BIG_STEP_DZ)), hold=None if hold is None else float(hold))
-    return switching_expert(load_expert(resolve(spec["base"])), load_expert(resolve(spec["climb"])), cfg)
+    return resolve(spec["base"]), resolve(spec["climb"]), cfg
+
+
+def load_switch(path: str | Path) -> Expert:
+    """The composite expert a directory's ``switch.json`` describes."""
+    from chunkrl.experts.expert import load_expert
+
+    base, climb, cfg = read_switch(path)
+    return switching_expert(load_expert(base), load_expert(climb), cfg)

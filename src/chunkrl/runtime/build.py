@@ -81,8 +81,9 @@ def policy_body(policy: Path) -> str | None:
     if (folder / "manifest.json").is_file():
         return json.loads((folder / "manifest.json").read_text()).get("env_kwargs", {}).get("body")
     if (folder / "switch.json").is_file():  # a climb switch (experts/switch.py) walks on its base's body
-        base = Path(json.loads((folder / "switch.json").read_text()).get("base", ""))
-        return policy_body(base if base.is_absolute() else folder / base)
+        from chunkrl.experts.switch import read_switch
+
+        return policy_body(read_switch(folder)[0])
     path = folder / "config.json"
     if not path.is_file():
         return None
