@@ -300,12 +300,19 @@ def from_callable(fn: Callable[[np.ndarray], np.ndarray], env: gym.Env, gamma: f
 
 def load_expert(path: str | Path, env: gym.Env | None = None) -> Expert:
     """An expert from a chunkrl expert dir (``model.zip`` + optional fitted V_o), a climb-switch dir
-    (``switch.json``, experts/switch.py) or a .zip."""
+    (``switch.json``, experts/switch.py), a climb-offset dir (``offset.json``, experts/climb_offset.py) or a .zip."""
     path = Path(path)
+    composite = None
     if path.is_dir() and (path / "switch.json").is_file():
         from chunkrl.experts.switch import load_switch
 
-        expert = load_switch(path)
+        composite = load_switch
+    elif path.is_dir() and (path / "offset.json").is_file():
+        from chunkrl.experts.climb_offset import load_offset
+
+        composite = load_offset
+    if composite is not None:
+        expert = composite(path)
         if env is not None:
             expert.check_env(env)
         return expert

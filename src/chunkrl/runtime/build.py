@@ -84,6 +84,10 @@ def policy_body(policy: Path) -> str | None:
         from chunkrl.experts.switch import read_switch
 
         return policy_body(read_switch(folder)[0])
+    if (folder / "offset.json").is_file():  # so does a climb offset (experts/climb_offset.py)
+        from chunkrl.experts.climb_offset import read_offset
+
+        return policy_body(read_offset(folder)[0])
     path = folder / "config.json"
     if not path.is_file():
         return None

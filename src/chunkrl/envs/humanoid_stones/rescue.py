@@ -216,3 +216,40 @@ def search(model, env: HumanoidStonesVecEnv, climb: dict, cfg: SearchConfig, rng
         mean, std = z[elite].mean(axis=0), np.maximum(z[elite].std(axis=0), 0.01)
     first = next((k for k, m in enumerate(passed_by_iteration) if m), None)
     return {"passed_by_iteration": passed_by_iteration, "first_pass": first, "passes": passes}
+
+
+def replay_offsets(model, env: HumanoidStonesVecEnv, climbs: list[dict], thetas: np.ndarray, window, mirror,
+                   horizon: int) -> np.ndarray:
+    """(K, len(climbs)) bool: True where the deterministic replay from the climb's snapshot, with candidate k's climb
+    offset (``thetas`` (K, 2 nu): ``experts/climb_offset.py``'s approach then after) added to the mean action, arrived
+    on its stone + 1 within ``horizon`` steps. Every (candidate, climb) pair is one row; the pairs go through the batch
+    ``env.num_envs`` at a time, so the candidates of one search iteration meet the same climbs (paired)."""
+    from chunkrl.experts.climb_offset import offsets
+
+    thetas = np.atleast_2d(np.asarray(thetas, float))
+    nu = env.action_space.shape[0]
+    if thetas.shape[1] != 2 * nu:
+        raise ValueError(f"thetas must be (K, {2 * nu}), got {thetas.shape}")
+    k_of, c_of = np.divmod(np.arange(len(thetas) * len(climbs)), len(climbs))
+    passed = np.zeros((len(thetas), len(climbs)), bool)
+    lo, hi = env.action_space.low, env.action_space.high
+    for g in range(0, len(k_of), env.num_envs):
+        ks, cs = k_of[g:g + env.num_envs], c_of[g:g + env.num_envs]
+        n = len(ks)
+        obs = _load(env, [climbs[c]["snap"] for c in cs])
+        approach, after = np.zeros((env.num_envs, nu)), np.zeros((env.num_envs, nu))
+        approach[:n], after[:n] = thetas[ks, :nu], thetas[ks, nu:]
+        goal = np.array([climbs[c]["stone"] + 2 for c in cs])
+        live = np.zeros(env.num_envs, bool)
+        live[:n] = True
+        for _ in range(horizon):
+            with torch.no_grad():
+                mu, _ = model.predict(obs, deterministic=True)
+            action = np.clip(mu + offsets(obs, approach, after, window, mirror), lo, hi)
+            obs, _, dones, _ = env.step(action)
+            reached = live[:n] & ~dones[:n] & (env.task.target[:n] >= goal)
+            passed[ks[reached], cs[reached]] = True
+            live[:n] &= ~(reached | dones[:n])
+            if not live.any():
+                break
+    return passed
