@@ -31,7 +31,7 @@ from chunkrl.envs.humanoid_stones.landing import BIG_STEP_DZ
 from chunkrl.envs.humanoid_stones.probe import add_rollout_args, expert_batch
 from chunkrl.envs.humanoid_stones.rescue import collect, replay_offsets
 from chunkrl.envs.mirror import task_mirror
-from chunkrl.experts.climb_offset import ClimbOffset, write_offset
+from chunkrl.experts.climb_offset import ClimbOffset, read_offset, write_offset
 from chunkrl.experts.switch import ClimbSwitchConfig
 
 
@@ -65,9 +65,16 @@ def main() -> None:
     p.add_argument("--lr", type=float, default=0.01, help="Adam step (action units)")
     p.add_argument("--horizon", type=int, default=200, help="control steps a replay may take to pass")
     p.add_argument("--replay-envs", type=int, default=512, help="rows of the replay batch")
+    p.add_argument("--gains", action="store_true",
+                   help="also search a gain per joint and phase on the base's own action (a = mu + b + g * mu)")
+    p.add_argument("--gain-sigma", type=float, default=0.3,
+                   help="perturbation scale of the gains (the base's actions are ~0.15 in size, so 0.3 moves them "
+                        "~0.05); their Adam step is --lr scaled alike")
+    p.add_argument("--init", help="start from this directory's offset.json (its window must be this run's)")
     a = p.parse_args()
-    if min(a.iterations, a.pairs, a.climbs, a.horizon, a.replay_envs) < 1 or a.sigma <= 0 or a.lr <= 0:
-        raise SystemExit("--iterations, --pairs, --climbs, --horizon, --replay-envs must be >= 1, --sigma, --lr > 0")
+    if min(a.iterations, a.pairs, a.climbs, a.horizon, a.replay_envs) < 1 or min(a.sigma, a.gain_sigma, a.lr) <= 0:
+        raise SystemExit("--iterations, --pairs, --climbs, --horizon, --replay-envs must be >= 1; --sigma, "
+                         "--gain-sigma, --lr > 0")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
@@ -85,25 +92,34 @@ def main() -> None:
     mirror = task_mirror("humanoid", observe_behind=True)
     nu = env.action_space.shape[0]
     rng = np.random.default_rng(a.seed)
-    theta, m, v = np.zeros(2 * nu), np.zeros(2 * nu), np.zeros(2 * nu)
-    if window.hold is None:
-        mask = np.r_[np.ones(nu), np.zeros(nu)]  # no after phase: its half stays 0
-    else:
-        mask = np.ones(2 * nu)
+    size = (4 if a.gains else 2) * nu
+    theta, m, v = np.zeros(size), np.zeros(size), np.zeros(size)
+    if a.init:
+        _, start = read_offset(a.init)
+        if start.window != window or start.approach.size != nu or (start.has_gains and not a.gains):
+            raise SystemExit(f"--init {a.init}: window {start.window}, {start.approach.size} actions, gains "
+                             f"{start.has_gains}; this run's {window}, {nu}, {a.gains}")
+        theta = start.to_vector(gains=a.gains)
+    mask = np.ones(size)
+    if window.hold is None:  # no after phase: its blocks stay 0
+        mask[nu:2 * nu] = 0.0
+        mask[3 * nu:] = 0.0
+    scale = np.full(size, a.sigma)  # per coordinate: offsets in action units, gains as a fraction of the action
+    scale[2 * nu:] = a.gain_sigma
     search = sets["search"]
     log = open(out / "log.jsonl", "w")
     for it in range(a.iterations):
         idx = rng.choice(len(search), size=min(a.climbs, len(search)), replace=False)
         climbs = [search[j] for j in idx]
-        eps = rng.standard_normal((a.pairs, 2 * nu)) * mask
-        cands = np.concatenate([theta[None], theta + a.sigma * eps, theta - a.sigma * eps, np.zeros((1, 2 * nu))])
+        eps = rng.standard_normal((a.pairs, size)) * mask
+        cands = np.concatenate([theta[None], theta + scale * eps, theta - scale * eps, np.zeros((1, size))])
         passed = replay_offsets(model, env, climbs, cands, window, mirror, a.horizon)
         rate = passed.mean(axis=1)
         plus, minus = rate[1:1 + a.pairs], rate[1 + a.pairs:1 + 2 * a.pairs]
-        grad = ((plus - minus)[:, None] * eps).sum(axis=0) / (2 * a.pairs * a.sigma)  # d pass rate / d theta
+        grad = ((plus - minus)[:, None] * eps).sum(axis=0) / (2 * a.pairs * scale)  # d pass rate / d theta
         m = 0.9 * m + 0.1 * grad  # Adam ascent (beta 0.9 / 0.999)
         v = 0.999 * v + 0.001 * grad ** 2
-        step = a.lr * (m / (1 - 0.9 ** (it + 1))) / (np.sqrt(v / (1 - 0.999 ** (it + 1))) + 1e-8)
+        step = a.lr * scale / a.sigma * (m / (1 - 0.9 ** (it + 1))) / (np.sqrt(v / (1 - 0.999 ** (it + 1))) + 1e-8)
         theta = theta + step * mask
         vs_zero = paired(passed[-1], passed[0])  # the current offset against none, on this iteration's climbs
         rec = {"iteration": it, "center_pass_rate": float(rate[0]), "zero_pass_rate": float(rate[-1]),
@@ -115,9 +131,10 @@ def main() -> None:
         log.flush()
         print(json.dumps(rec), flush=True)
         write_offset(out, os.path.relpath(Path(a.policy).resolve().parent, out.resolve()),
-                     ClimbOffset.from_vector(theta, window), {"iteration": it, "args": vars(a)})
+                     ClimbOffset.from_vector(theta, window, nu), {"iteration": it, "args": vars(a)})
     test = sets["test"]
-    res = replay_offsets(model, env, test, np.stack([np.zeros(2 * nu), theta]), window, mirror, a.horizon)
+    res = replay_offsets(model, env, test, np.stack([np.zeros(size), theta]), window, mirror, a.horizon)
+    # the held-out climbs: no offset (which must give the walk's outcomes again) against the final offset
     truth = np.array([c["outcome"] == "passed" for c in test])
     summary = {"args": vars(a), "search_climbs": len(search), "test_climbs": len(test),
                "test_reproduced": bool((res[0] == truth).all()), "test": paired(res[0], res[1]),

@@ -16,7 +16,7 @@ from chunkrl.envs.humanoid_stones.rescue import collect, replay_offsets
 from chunkrl.envs.humanoid_stones.task import OBS_DIM, OBS_DIM_BEHIND
 from chunkrl.envs.mirror import task_mirror
 from chunkrl.errors import ChunkRLError
-from chunkrl.experts.climb_offset import (CONTACT_LEFT, CONTACT_RIGHT, ClimbOffset, offset_expert, offsets, phases,
+from chunkrl.experts.climb_offset import (CONTACT_LEFT, CONTACT_RIGHT, ClimbOffset, correction, offset_expert, phases,
                                           read_offset, write_offset)
 from chunkrl.experts.expert import Expert, load_expert
 from chunkrl.experts.switch import BEHIND_DZ, TARGET_DZ, ClimbSwitchConfig
@@ -44,13 +44,23 @@ def test_the_phases_and_the_leg_in_stance_place_the_offset():
     np.testing.assert_array_equal(approach, [True, True, True, False, False])
     np.testing.assert_array_equal(after, [False, False, False, True, False])
     a, b = np.linspace(-0.2, 0.2, ACT), np.linspace(0.1, -0.3, ACT)
-    d = offsets(obs, a, b, WINDOW, MIRROR)
+    mu = np.random.default_rng(2).uniform(-0.5, 0.5, (5, ACT))
+    d = correction(obs, mu, np.r_[a, b], WINDOW, MIRROR)
     np.testing.assert_allclose(d[0], a)
     np.testing.assert_allclose(d[1], MIRROR.act(a))
     np.testing.assert_allclose(d[2], 0.5 * (a + MIRROR.act(a)))  # both feet down: the symmetric part
     np.testing.assert_allclose(d[3], b)
     np.testing.assert_array_equal(d[4], 0.0)
     assert not np.allclose(MIRROR.act(a), a)  # the test's offset really is one-sided
+    # gains scale the base's own action, mirrored by the permutation alone
+    ga, gb = np.linspace(0.0, 0.4, ACT), np.linspace(-0.2, 0.0, ACT)
+    d = correction(obs, mu, np.r_[a, b, ga, gb], WINDOW, MIRROR)
+    np.testing.assert_allclose(d[0], a + ga * mu[0])
+    np.testing.assert_allclose(d[1], MIRROR.act(a) + ga[MIRROR.act_perm] * mu[1])
+    np.testing.assert_allclose(d[3], b + gb * mu[3])
+    np.testing.assert_array_equal(d[4], 0.0)
+    with pytest.raises(ValueError, match="2 or 4 blocks"):
+        correction(obs, mu, np.zeros(3 * ACT), WINDOW, MIRROR)
     # no hold: no after phase
     assert not phases(obs, ClimbSwitchConfig())[1].any()
     with pytest.raises(ValueError, match="65"):
@@ -63,10 +73,12 @@ def test_the_offset_is_left_right_equivariant():
     rng = np.random.default_rng(1)
     n = 64
     obs = _obs(rng.uniform(-1.2, -0.4, n), rng.uniform(-1.2, -0.8, n), rng.integers(0, 2, n), rng.integers(0, 2, n))
-    a, b = rng.normal(0, 0.1, (n, ACT)), rng.normal(0, 0.1, (n, ACT))
-    d = offsets(obs, a, b, WINDOW, MIRROR)
+    theta = rng.normal(0, 0.1, (n, 4 * ACT))
+    mu = rng.uniform(-0.5, 0.5, (n, ACT))
+    d = correction(obs, mu, theta, WINDOW, MIRROR)
     assert (np.abs(d).sum(axis=1) > 0).sum() > n // 4
-    np.testing.assert_allclose(offsets(MIRROR.obs(obs), a, b, WINDOW, MIRROR), MIRROR.act(d), atol=1e-12)
+    np.testing.assert_allclose(correction(MIRROR.obs(obs), MIRROR.act(mu), theta, WINDOW, MIRROR), MIRROR.act(d),
+                               atol=1e-12)
 
 
 def _const_expert(value: float, obs_dim: int = OBS_DIM_BEHIND) -> Expert:
@@ -103,8 +115,14 @@ def test_the_corrected_expert_adds_the_offset_in_the_climb_only_and_clips():
     with pytest.raises(ValueError, match="finite"):
         ClimbOffset(a, a[:3], WINDOW)
     with pytest.raises(ValueError, match="2 nu"):
-        ClimbOffset.from_vector(np.zeros(5), WINDOW)
-    np.testing.assert_array_equal(ClimbOffset.from_vector(np.r_[a, -a], WINDOW).after, -a)
+        ClimbOffset.from_vector(np.zeros(5), WINDOW, ACT)
+    off = ClimbOffset.from_vector(np.r_[a, -a], WINDOW, ACT)
+    np.testing.assert_array_equal(off.after, -a)
+    assert not off.has_gains and off.to_vector().size == 2 * ACT and off.to_vector(gains=True).size == 4 * ACT
+    g = np.full(ACT, 0.5)
+    ex = offset_expert(base, ClimbOffset(0 * a, 0 * a, WINDOW, g, None), MIRROR)
+    np.testing.assert_allclose(ex.act(obs)[0], 1.0)  # 0.9 x 1.5 clipped
+    np.testing.assert_allclose(ex.act(obs)[1:], base.act(obs[1:]))
 
 
 def test_an_offset_directory_loads_as_an_expert_on_its_bases_body(tmp_path):
@@ -112,9 +130,12 @@ def test_an_offset_directory_loads_as_an_expert_on_its_bases_body(tmp_path):
 
     base_dir = shipped_expert_dir("humanoid")
     a = np.linspace(-0.1, 0.1, ACT)
+    write_offset(tmp_path / "g", base_dir, ClimbOffset(a, 0.5 * a, WINDOW, None, a), {"iteration": 3})
+    np.testing.assert_array_equal(read_offset(tmp_path / "g")[1].after_gain, a)
     write_offset(tmp_path / "off", base_dir, ClimbOffset(a, 0.5 * a, WINDOW), {"iteration": 3})
+    assert "approach_gain" not in json.loads((tmp_path / "off" / "offset.json").read_text())
     base_path, off = read_offset(tmp_path / "off")
-    assert base_path == base_dir and off.window == WINDOW
+    assert base_path == base_dir and off.window == WINDOW and not off.has_gains
     np.testing.assert_array_equal(off.after, 0.5 * a)
     ex, base = load_expert(tmp_path / "off"), load_expert(base_dir)
     obs = _obs([-0.55, -1.2], [-0.95, -1.2], [0, 1], [1, 0])
@@ -143,7 +164,7 @@ def test_replayed_candidates_do_not_depend_on_their_batch_neighbours():
     truth = np.array([c["outcome"] == "passed" for c in climbs])
     assert truth.any() and not truth.all()
     rng = np.random.default_rng(0)
-    thetas = np.stack([np.zeros(2 * ACT), rng.normal(0, 0.05, 2 * ACT), np.full(2 * ACT, 0.6)])
+    thetas = np.stack([np.zeros(4 * ACT), rng.normal(0, 0.05, 4 * ACT), np.r_[np.full(2 * ACT, 0.6), np.zeros(2 * ACT)]])
     _, big = expert_batch(str(expert), 5, 2 * len(climbs) + 3, 1)
     big.reset()
     together = replay_offsets(model, big, climbs, thetas, WINDOW, MIRROR, 200)

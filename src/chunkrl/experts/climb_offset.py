@@ -46,32 +46,56 @@ CONTACT_RIGHT, CONTACT_LEFT = OBS_ROBOT - 2, OBS_ROBOT - 1  # task.py _observe: 
 
 @dataclass(frozen=True)
 class ClimbOffset:
-    """The two offsets (action units, (nu,) each, for the right leg in stance) and the window that places them."""
+    """The correction (action units, (nu,) each, for the right leg in stance) and the window that places it: per phase
+    an offset, and optionally a gain on the base's own action (``a = mu + b + g * mu``, 0: none)."""
 
     approach: np.ndarray
     after: np.ndarray
     window: ClimbSwitchConfig = ClimbSwitchConfig(hold=1.05)
+    approach_gain: np.ndarray | None = None
+    after_gain: np.ndarray | None = None
 
     def __post_init__(self):
-        a, b = np.asarray(self.approach, float), np.asarray(self.after, float)
-        if a.ndim != 1 or a.shape != b.shape or not (np.isfinite(a).all() and np.isfinite(b).all()):
-            raise ValueError(f"approach and after must be finite (nu,) vectors of one size, got {a.shape}, {b.shape}")
-        if self.window.hold is None and np.any(b != 0):
-            raise ValueError("an 'after' offset needs the window's hold (it places the after phase)")
-        object.__setattr__(self, "approach", a)
-        object.__setattr__(self, "after", b)
+        a = np.asarray(self.approach, float)
+        parts = {"approach": a, "after": np.asarray(self.after, float)}
+        for name in ("approach_gain", "after_gain"):
+            g = getattr(self, name)
+            parts[name] = np.zeros_like(a) if g is None else np.asarray(g, float)
+        if a.ndim != 1 or any(v.shape != a.shape or not np.isfinite(v).all() for v in parts.values()):
+            raise ValueError(f"approach, after and the gains must be finite (nu,) vectors of one size, got "
+                             f"{ {k: v.shape for k, v in parts.items()} }")
+        if self.window.hold is None and (np.any(parts["after"] != 0) or np.any(parts["after_gain"] != 0)):
+            raise ValueError("an 'after' correction needs the window's hold (it places the after phase)")
+        for k, v in parts.items():
+            object.__setattr__(self, k, v)
 
-    def to_vector(self) -> np.ndarray:
-        """(2 nu,): approach then after (the vector ``scripts/climb_es.py`` searches)."""
-        return np.concatenate([self.approach, self.after])
+    @property
+    def has_gains(self) -> bool:
+        return bool(np.any(self.approach_gain != 0) or np.any(self.after_gain != 0))
+
+    def to_vector(self, gains: bool | None = None) -> np.ndarray:
+        """(2 nu,): approach then after; with gains (default: if any is set) (4 nu,): then their gains (the vector
+        ``scripts/climb_es.py`` searches)."""
+        parts = [self.approach, self.after]
+        if self.has_gains if gains is None else gains:
+            parts += [self.approach_gain, self.after_gain]
+        return np.concatenate(parts)
 
     @classmethod
-    def from_vector(cls, theta: np.ndarray, window: ClimbSwitchConfig) -> ClimbOffset:
+    def from_vector(cls, theta: np.ndarray, window: ClimbSwitchConfig, nu: int) -> ClimbOffset:
         theta = np.asarray(theta, float)
-        if theta.ndim != 1 or theta.size % 2:
-            raise ValueError(f"theta must be a (2 nu,) vector, got {theta.shape}")
-        nu = theta.size // 2
-        return cls(theta[:nu], theta[nu:], window)
+        if theta.ndim != 1 or theta.size not in (2 * nu, 4 * nu):
+            raise ValueError(f"theta must be a (2 nu,) or (4 nu,) vector, nu = {nu}; got {theta.shape}")
+        approach, after, approach_gain, after_gain = _split(theta, nu)
+        return cls(approach, after, window, approach_gain, after_gain)
+
+
+def _split(theta: np.ndarray, nu: int) -> list:
+    """(..., 2 nu) or (..., 4 nu) -> [approach, after, approach_gain or None, after_gain or None]."""
+    parts = [theta[..., k * nu:(k + 1) * nu] for k in range(theta.shape[-1] // nu)]
+    if len(parts) not in (2, 4):
+        raise ValueError(f"a climb correction has 2 or 4 blocks of {nu} values, got {theta.shape[-1]}")
+    return parts + [None] * (4 - len(parts))
 
 
 def phases(obs: np.ndarray, window: ClimbSwitchConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -85,17 +109,27 @@ def phases(obs: np.ndarray, window: ClimbSwitchConfig) -> tuple[np.ndarray, np.n
     return approach, after
 
 
-def offsets(obs: np.ndarray, approach: np.ndarray, after: np.ndarray, window: ClimbSwitchConfig,
-            mirror: Mirror) -> np.ndarray:
-    """(B, nu) offsets for ``obs`` (B, 65). ``approach`` and ``after`` are (nu,) or per row (B, nu): one candidate
-    correction per row, as the search evaluates them side by side."""
+def correction(obs: np.ndarray, mu: np.ndarray, theta: np.ndarray, window: ClimbSwitchConfig,
+               mirror: Mirror) -> np.ndarray:
+    """(B, nu) what the climb correction adds to the base's mean actions ``mu`` (B, nu) at ``obs`` (B, 65), before
+    the clip. ``theta`` is :meth:`ClimbOffset.to_vector`'s, (P,), or one candidate per row, (B, P): the search
+    evaluates them side by side.
+
+    Right leg in stance (f = 1) the right-stance vectors apply; left (f = -1) their mirror images; in between the
+    blend, so the correction is left-right equivariant. The mirror of an offset is the action's (permute, change
+    sign); of a gain, the permutation only, since the gain multiplies the base's action, which mirrors itself."""
+    mu = np.asarray(mu, float)
+    theta = np.broadcast_to(np.asarray(theta, float), (len(mu), np.shape(theta)[-1]))
+    parts = _split(theta, mu.shape[1])
     in_approach, in_after = phases(obs, window)
     f = (np.asarray(obs[:, CONTACT_RIGHT], float) - np.asarray(obs[:, CONTACT_LEFT], float))[:, None]
-    out = np.zeros((len(obs), np.shape(approach)[-1]))
-    for rows, b in ((in_approach, approach), (in_after, after)):
-        b = np.broadcast_to(np.asarray(b, float), out.shape)
-        side = 0.5 * (1.0 + f) * b + 0.5 * (1.0 - f) * mirror.act(b)  # right stance: b; left stance: M(b)
-        out[rows] = side[rows]
+    r, l_ = 0.5 * (1.0 + f), 0.5 * (1.0 - f)
+    out = np.zeros_like(mu)
+    for rows, b, g in ((in_approach, parts[0], parts[2]), (in_after, parts[1], parts[3])):
+        d = r * b + l_ * mirror.act(b)  # right stance: b; left stance: M(b)
+        if g is not None:
+            d = d + (r * g + l_ * g[:, mirror.act_perm]) * mu
+        out[rows] = d[rows]
     return out
 
 
@@ -108,9 +142,11 @@ def offset_expert(base: Expert, offset: ClimbOffset, mirror: Mirror) -> Expert:
     if offset.approach.size != base.act_dim:
         raise ChunkRLError(f"the offset has {offset.approach.size} actions, the expert {base.act_dim}")
 
+    theta = offset.to_vector()
+
     def corrected(obs, a):
         obs = np.asarray(obs)
-        d = offsets(obs, offset.approach, offset.after, offset.window, mirror)
+        d = correction(obs, a, theta, offset.window, mirror)
         return np.clip(a + d, base.act_low, base.act_high).astype(np.float32)
 
     def det(obs):
@@ -121,11 +157,18 @@ def offset_expert(base: Expert, offset: ClimbOffset, mirror: Mirror) -> Expert:
         def sto(obs, rng):
             return corrected(obs, base.sample(obs, rng))
 
-    spec = {"base": base.source, "rise": offset.window.rise, "hold": offset.window.hold,
-            "approach": offset.approach.tolist(), "after": offset.after.tolist()}
+    spec = {"base": base.source, **_spec(offset)}
     return replace(base, deterministic_fn=det, stochastic_fn=sto, actor=None,
                    source=f"climb_offset(base={base.source}, rise={offset.window.rise}, hold={offset.window.hold})",
                    meta={**base.meta, "climb_offset": spec})
+
+
+def _spec(offset: ClimbOffset) -> dict:
+    spec = {"rise": offset.window.rise, "hold": offset.window.hold, "approach": offset.approach.tolist(),
+            "after": offset.after.tolist()}
+    if offset.has_gains:
+        spec |= {"approach_gain": offset.approach_gain.tolist(), "after_gain": offset.after_gain.tolist()}
+    return spec
 
 
 def write_offset(path: str | Path, base: str | Path, offset: ClimbOffset, extra: dict | None = None) -> Path:
@@ -133,8 +176,7 @@ def write_offset(path: str | Path, base: str | Path, offset: ClimbOffset, extra:
     "search" (what found it)."""
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
-    spec = {"base": str(base), "rise": offset.window.rise, "hold": offset.window.hold,
-            "approach": offset.approach.tolist(), "after": offset.after.tolist()}
+    spec = {"base": str(base), **_spec(offset)}
     if extra:
         spec["search"] = extra
     (path / OFFSET_FILE).write_text(json.dumps(spec, indent=1) + "\n")
@@ -149,16 +191,17 @@ def read_offset(path: str | Path) -> tuple[Path, ClimbOffset]:
     except (OSError, json.JSONDecodeError) as exc:
         raise ChunkRLError(f"cannot read {path / OFFSET_FILE}: {exc.__class__.__name__}: {exc}") from None
     missing = {"base", "approach", "after"} - set(spec)
-    unknown = set(spec) - {"base", "approach", "after", "rise", "hold", "search"}
+    unknown = set(spec) - {"base", "approach", "after", "approach_gain", "after_gain", "rise", "hold", "search"}
     if missing or unknown:
-        raise ChunkRLError(f"{path / OFFSET_FILE} needs 'base', 'approach' and 'after' (and optionally 'rise', "
-                           f"'hold', 'search'); missing {sorted(missing)}, unknown {sorted(unknown)}")
+        raise ChunkRLError(f"{path / OFFSET_FILE} needs 'base', 'approach' and 'after' (and optionally the gains, "
+                           f"'rise', 'hold', 'search'); missing {sorted(missing)}, unknown {sorted(unknown)}")
     base = Path(spec["base"])
     hold = spec.get("hold")
     window = ClimbSwitchConfig(rise=float(spec.get("rise", ClimbSwitchConfig.rise)),
                                hold=None if hold is None else float(hold))
     try:
-        offset = ClimbOffset(np.asarray(spec["approach"], float), np.asarray(spec["after"], float), window)
+        gains = [None if spec.get(k) is None else np.asarray(spec[k], float) for k in ("approach_gain", "after_gain")]
+        offset = ClimbOffset(np.asarray(spec["approach"], float), np.asarray(spec["after"], float), window, *gains)
     except ValueError as exc:
         raise ChunkRLError(f"{path / OFFSET_FILE}: {exc}") from None
     return (base if base.is_absolute() else path / base), offset

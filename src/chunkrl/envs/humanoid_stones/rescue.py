@@ -221,15 +221,15 @@ def search(model, env: HumanoidStonesVecEnv, climb: dict, cfg: SearchConfig, rng
 def replay_offsets(model, env: HumanoidStonesVecEnv, climbs: list[dict], thetas: np.ndarray, window, mirror,
                    horizon: int) -> np.ndarray:
     """(K, len(climbs)) bool: True where the deterministic replay from the climb's snapshot, with candidate k's climb
-    offset (``thetas`` (K, 2 nu): ``experts/climb_offset.py``'s approach then after) added to the mean action, arrived
+    correction (``thetas`` (K, 2 nu) or (K, 4 nu): ``experts/climb_offset.py``'s vector) added to the mean action, arrived
     on its stone + 1 within ``horizon`` steps. Every (candidate, climb) pair is one row; the pairs go through the batch
     ``env.num_envs`` at a time, so the candidates of one search iteration meet the same climbs (paired)."""
-    from chunkrl.experts.climb_offset import offsets
+    from chunkrl.experts.climb_offset import correction
 
     thetas = np.atleast_2d(np.asarray(thetas, float))
     nu = env.action_space.shape[0]
-    if thetas.shape[1] != 2 * nu:
-        raise ValueError(f"thetas must be (K, {2 * nu}), got {thetas.shape}")
+    if thetas.shape[1] not in (2 * nu, 4 * nu):
+        raise ValueError(f"thetas must be (K, {2 * nu}) or (K, {4 * nu}), got {thetas.shape}")
     k_of, c_of = np.divmod(np.arange(len(thetas) * len(climbs)), len(climbs))
     passed = np.zeros((len(thetas), len(climbs)), bool)
     lo, hi = env.action_space.low, env.action_space.high
@@ -237,15 +237,15 @@ def replay_offsets(model, env: HumanoidStonesVecEnv, climbs: list[dict], thetas:
         ks, cs = k_of[g:g + env.num_envs], c_of[g:g + env.num_envs]
         n = len(ks)
         obs = _load(env, [climbs[c]["snap"] for c in cs])
-        approach, after = np.zeros((env.num_envs, nu)), np.zeros((env.num_envs, nu))
-        approach[:n], after[:n] = thetas[ks, :nu], thetas[ks, nu:]
+        cand = np.zeros((env.num_envs, thetas.shape[1]))  # the batch's spare rows: no correction
+        cand[:n] = thetas[ks]
         goal = np.array([climbs[c]["stone"] + 2 for c in cs])
         live = np.zeros(env.num_envs, bool)
         live[:n] = True
         for _ in range(horizon):
             with torch.no_grad():
                 mu, _ = model.predict(obs, deterministic=True)
-            action = np.clip(mu + offsets(obs, approach, after, window, mirror), lo, hi)
+            action = np.clip(mu + correction(obs, mu, cand, window, mirror), lo, hi)
             obs, _, dones, _ = env.step(action)
             reached = live[:n] & ~dones[:n] & (env.task.target[:n] >= goal)
             passed[ks[reached], cs[reached]] = True
