@@ -50,7 +50,7 @@ def paired(base: np.ndarray, new: np.ndarray) -> dict:
             "passed_to_fell": int((base & ~new).sum())}
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_rollout_args(p, "unused (the results go to --out)")
     p.add_argument("--out", required=True, help="directory for offset.json, log.jsonl and summary.json")
@@ -71,7 +71,7 @@ def main() -> None:
                    help="perturbation scale of the gains (the base's actions are ~0.15 in size, so 0.3 moves them "
                         "~0.05); their Adam step is --lr scaled alike")
     p.add_argument("--init", help="start from this directory's offset.json (its window must be this run's)")
-    a = p.parse_args()
+    a = p.parse_args(argv)
     if min(a.iterations, a.pairs, a.climbs, a.horizon, a.replay_envs) < 1 or min(a.sigma, a.gain_sigma, a.lr) <= 0:
         raise SystemExit("--iterations, --pairs, --climbs, --horizon, --replay-envs must be >= 1; --sigma, "
                          "--gain-sigma, --lr > 0")
@@ -79,6 +79,12 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
     window = ClimbSwitchConfig(rise=a.rise, hold=a.hold if a.hold > 0 else None)
+    start = None
+    if a.init:  # checked before the collection, which takes minutes
+        _, start = read_offset(a.init)
+        if start.window != window or (start.has_gains and not a.gains):
+            raise SystemExit(f"--init {a.init}: window {start.window}, gains {start.has_gains}; this run's {window}, "
+                             f"{a.gains}")
     t0 = time.time()
     sets = {}
     for name, seed in (("search", a.seed), ("test", a.test_seed)):
@@ -94,11 +100,9 @@ def main() -> None:
     rng = np.random.default_rng(a.seed)
     size = (4 if a.gains else 2) * nu
     theta, m, v = np.zeros(size), np.zeros(size), np.zeros(size)
-    if a.init:
-        _, start = read_offset(a.init)
-        if start.window != window or start.approach.size != nu or (start.has_gains and not a.gains):
-            raise SystemExit(f"--init {a.init}: window {start.window}, {start.approach.size} actions, gains "
-                             f"{start.has_gains}; this run's {window}, {nu}, {a.gains}")
+    if start is not None:
+        if start.approach.size != nu:
+            raise SystemExit(f"--init {a.init}: {start.approach.size} actions, the policy {nu}")
         theta = start.to_vector(gains=a.gains)
     mask = np.ones(size)
     if window.hold is None:  # no after phase: its blocks stay 0

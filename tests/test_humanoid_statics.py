@@ -223,3 +223,26 @@ def test_fork_eval_names_the_shipped_experts_committed_evaluations_and_refuses_a
         fe.main(["--policy", str(tmp_path / "none.zip"), "--name", "x"])
     with pytest.raises(SystemExit, match="lacks"):
         fe.main(["--policy", str(repo / "README.md"), "--name", "x", "--base", "no-such-run"])
+
+
+def test_climb_es_runs_end_to_end_and_writes_an_offset_that_loads_as_an_expert(tmp_path):
+    """A tiny run: two sets of climbs, one iteration; the zero offset reproduces the held-out climbs' outcomes, the
+    log and the summary are written, offset.json loads as an expert; --init refuses another window."""
+    from chunkrl.experts.climb_offset import read_offset
+    from chunkrl.experts.expert import load_expert
+    from chunkrl.shipped import shipped_expert_dir
+
+    es = _script("climb_es")
+    policy = str(shipped_expert_dir("humanoid") / "model.zip")
+    out = tmp_path / "es"
+    es.main(["--policy", policy, "--out", str(out), "--envs", "8", "--steps", "400", "--iterations", "1",
+             "--pairs", "1", "--climbs", "16", "--replay-envs", "64", "--gains"])
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["test_reproduced"] and summary["test"]["climbs"] == summary["test_climbs"] > 0
+    assert len(summary["theta"]) == 4 * 21  # the last iterate is the one written
+    np.testing.assert_array_equal(read_offset(out)[1].to_vector(gains=True), summary["theta"])
+    assert len((out / "log.jsonl").read_text().splitlines()) == 1
+    expert = load_expert(out)
+    assert expert.obs_dim == 65 and "climb_offset" in expert.meta
+    with pytest.raises(SystemExit, match="window"):
+        es.main(["--policy", policy, "--out", str(tmp_path / "b"), "--init", str(out), "--hold", "0"])
