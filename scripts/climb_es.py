@@ -22,6 +22,7 @@ import argparse
 import json
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -70,6 +71,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--gain-sigma", type=float, default=0.3,
                    help="perturbation scale of the gains (the base's actions are ~0.15 in size, so 0.3 moves them "
                         "~0.05); their Adam step is --lr scaled alike")
+    p.add_argument("--score", choices=("pass", "return"), default="pass",
+                   help="fitness: the climbs' pass rate (arrival on the stone after the high one), or the mean reward "
+                        "each replay collects over the whole --horizon (the walk's own measure, which also counts "
+                        "harm after the pass and the effort the correction costs)")
+    p.add_argument("--value-below", type=float,
+                   help="gate the correction on the base's V_o: only where it is below this (experts/climb_offset.py)")
     p.add_argument("--init", help="start from this directory's offset.json (its window must be this run's)")
     a = p.parse_args(argv)
     if min(a.iterations, a.pairs, a.climbs, a.horizon, a.replay_envs) < 1 or min(a.sigma, a.gain_sigma, a.lr) <= 0:
@@ -82,9 +89,13 @@ def main(argv: list[str] | None = None) -> None:
     start = None
     if a.init:  # checked before the collection, which takes minutes
         _, start = read_offset(a.init)
-        if start.window != window or (start.has_gains and not a.gains):
-            raise SystemExit(f"--init {a.init}: window {start.window}, gains {start.has_gains}; this run's {window}, "
-                             f"{a.gains}")
+        if start.window != window or (start.has_gains and not a.gains) or start.value_below != a.value_below:
+            if start.window == window and (not start.has_gains or a.gains):  # only the gate differs: take it over
+                start = ClimbOffset(start.approach, start.after, window, start.approach_gain, start.after_gain,
+                                    a.value_below)
+            else:
+                raise SystemExit(f"--init {a.init}: window {start.window}, gains {start.has_gains}; this run's "
+                                 f"{window}, {a.gains}")
     t0 = time.time()
     sets = {}
     for name, seed in (("search", a.seed), ("test", a.test_seed)):
@@ -117,8 +128,9 @@ def main(argv: list[str] | None = None) -> None:
         climbs = [search[j] for j in idx]
         eps = rng.standard_normal((a.pairs, size)) * mask
         cands = np.concatenate([theta[None], theta + scale * eps, theta - scale * eps, np.zeros((1, size))])
-        passed = replay_offsets(model, env, climbs, cands, window, mirror, a.horizon)
-        rate = passed.mean(axis=1)
+        passed, ret = replay_offsets(model, env, climbs, cands, window, mirror, a.horizon, a.value_below,
+                                     with_return=True)
+        rate = passed.mean(axis=1) if a.score == "pass" else ret.mean(axis=1)
         plus, minus = rate[1:1 + a.pairs], rate[1 + a.pairs:1 + 2 * a.pairs]
         grad = ((plus - minus)[:, None] * eps).sum(axis=0) / (2 * a.pairs * scale)  # d pass rate / d theta
         m = 0.9 * m + 0.1 * grad  # Adam ascent (beta 0.9 / 0.999)
@@ -126,8 +138,11 @@ def main(argv: list[str] | None = None) -> None:
         step = a.lr * scale / a.sigma * (m / (1 - 0.9 ** (it + 1))) / (np.sqrt(v / (1 - 0.999 ** (it + 1))) + 1e-8)
         theta = theta + step * mask
         vs_zero = paired(passed[-1], passed[0])  # the current offset against none, on this iteration's climbs
-        rec = {"iteration": it, "center_pass_rate": float(rate[0]), "zero_pass_rate": float(rate[-1]),
+        ret_diff = ret[0] - ret[-1]
+        rec = {"iteration": it, "center_pass_rate": float(passed[0].mean()), "zero_pass_rate": float(passed[-1].mean()),
                "center_minus_zero": vs_zero["diff"], "center_minus_zero_se": vs_zero["diff_se"],
+               "center_return": float(ret[0].mean()), "zero_return": float(ret[-1].mean()),
+               "return_diff": float(ret_diff.mean()), "return_diff_se": float(ret_diff.std(ddof=1) / np.sqrt(len(ret_diff))),
                "perturbed_mean": float(rate[1:1 + 2 * a.pairs].mean()),
                "pair_diff_abs_mean": float(np.abs(plus - minus).mean()), "theta_norm": float(np.linalg.norm(theta)),
                "grad_norm": float(np.linalg.norm(grad)), "seconds": round(time.time() - t0, 1)}
@@ -135,18 +150,23 @@ def main(argv: list[str] | None = None) -> None:
         log.flush()
         print(json.dumps(rec), flush=True)
         write_offset(out, os.path.relpath(Path(a.policy).resolve().parent, out.resolve()),
-                     ClimbOffset.from_vector(theta, window, nu), {"iteration": it, "args": vars(a)})
+                     replace(ClimbOffset.from_vector(theta, window, nu), value_below=a.value_below),
+                     {"iteration": it, "args": vars(a)})
     test = sets["test"]
-    res = replay_offsets(model, env, test, np.stack([np.zeros(size), theta]), window, mirror, a.horizon)
+    res, test_ret = replay_offsets(model, env, test, np.stack([np.zeros(size), theta]), window, mirror, a.horizon,
+                                   a.value_below, with_return=True)
     # the held-out climbs: no offset (which must give the walk's outcomes again) against the final offset
     truth = np.array([c["outcome"] == "passed" for c in test])
     summary = {"args": vars(a), "search_climbs": len(search), "test_climbs": len(test),
                "test_reproduced": bool((res[0] == truth).all()), "test": paired(res[0], res[1]),
                "test_failed_climbs": paired(res[0][~truth], res[1][~truth]),
                "test_passed_climbs": paired(res[0][truth], res[1][truth]),
+               "test_return": {"base": float(test_ret[0].mean()), "new": float(test_ret[1].mean()),
+                               "diff": float((test_ret[1] - test_ret[0]).mean()),
+                               "diff_se": float((test_ret[1] - test_ret[0]).std(ddof=1) / np.sqrt(len(test)))},
                "theta": theta.tolist(), "seconds": round(time.time() - t0, 1)}
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
-    print(json.dumps({k: summary[k] for k in ("test_reproduced", "test", "seconds")}), flush=True)
+    print(json.dumps({k: summary[k] for k in ("test_reproduced", "test", "test_return", "seconds")}), flush=True)
     env.close()
 
 

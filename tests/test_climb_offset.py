@@ -61,6 +61,14 @@ def test_the_phases_and_the_leg_in_stance_place_the_offset():
     np.testing.assert_array_equal(d[4], 0.0)
     with pytest.raises(ValueError, match="2 or 4 blocks"):
         correction(obs, mu, np.zeros(3 * ACT), WINDOW, MIRROR)
+    # a gate on V_o: only the rows valued below it (row 0 is, row 1 is not; row 4 is outside the climb anyway)
+    value = np.array([100.0, 400.0, 100.0, 100.0, 100.0])
+    gated = correction(obs, mu, np.r_[a, b], WINDOW, MIRROR, value, 250.0)
+    np.testing.assert_allclose(gated[0], a)
+    np.testing.assert_array_equal(gated[1], 0.0)
+    np.testing.assert_allclose(gated[[2, 3]], correction(obs, mu, np.r_[a, b], WINDOW, MIRROR)[[2, 3]])
+    with pytest.raises(ValueError, match="V_o per row"):
+        correction(obs, mu, np.r_[a, b], WINDOW, MIRROR, None, 250.0)
     # no hold: no after phase
     assert not phases(obs, ClimbSwitchConfig())[1].any()
     with pytest.raises(ValueError, match="65"):
@@ -81,7 +89,7 @@ def test_the_offset_is_left_right_equivariant():
                                atol=1e-12)
 
 
-def _const_expert(value: float, obs_dim: int = OBS_DIM_BEHIND) -> Expert:
+def _const_expert(value: float, obs_dim: int = OBS_DIM_BEHIND, v_o=None) -> Expert:
     low = np.full(ACT, -1.0, np.float32)
 
     def det(obs):
@@ -90,7 +98,7 @@ def _const_expert(value: float, obs_dim: int = OBS_DIM_BEHIND) -> Expert:
     def sto(obs, rng):
         return det(obs) + 0.01 * rng.standard_normal((len(obs), ACT))
 
-    return Expert(obs_dim, ACT, low, -low, det, sto, source=f"const{value}")
+    return Expert(obs_dim, ACT, low, -low, det, sto, v_o, source=f"const{value}")
 
 
 def test_the_corrected_expert_adds_the_offset_in_the_climb_only_and_clips():
@@ -106,6 +114,15 @@ def test_the_corrected_expert_adds_the_offset_in_the_climb_only_and_clips():
     assert ex.actor is None and ex.meta["climb_offset"]["hold"] == 1.05
     zero = offset_expert(base, ClimbOffset(np.zeros(ACT), np.zeros(ACT), WINDOW), MIRROR)
     np.testing.assert_array_equal(zero.act(obs), base.act(obs))
+    # gated on V_o (here the row's first observation value)
+    valued = _const_expert(0.0, v_o=lambda o: np.asarray(o)[:, 0])
+    obs_v = obs.copy()
+    obs_v[:, 0] = [0.0, 5.0, 0.0]
+    gated = offset_expert(valued, ClimbOffset(a, -a, WINDOW, value_below=1.0), MIRROR).act(obs_v)
+    np.testing.assert_allclose(gated[0], 0.3, atol=1e-6)
+    np.testing.assert_array_equal(gated[1:], 0.0)
+    with pytest.raises(ChunkRLError, match="no value function"):
+        offset_expert(base, ClimbOffset(a, a, WINDOW, value_below=1.0), MIRROR)
     with pytest.raises(ChunkRLError, match="observing 65"):
         offset_expert(_const_expert(0.0, OBS_DIM), ClimbOffset(a, a, WINDOW), MIRROR)
     with pytest.raises(ChunkRLError, match="actions"):
@@ -176,5 +193,15 @@ def test_replayed_candidates_do_not_depend_on_their_batch_neighbours():
     np.testing.assert_array_equal(together[0], truth)
     np.testing.assert_array_equal(together[1], alone[0])
     assert together[2].sum() < truth.sum()  # +0.6 on every joint through the climb is no way up
+    # with the return over the whole horizon and a gate on V_o: the passes are the same as without the return, and the
+    # gate that nothing passes leaves the walk's own outcomes
+    _, small = expert_batch(str(expert), 5, 40, 3)
+    small.reset()
+    passed, ret = replay_offsets(model, small, climbs, thetas[:2], WINDOW, MIRROR, 200, with_return=True)
+    np.testing.assert_array_equal(passed, together[:2])
+    assert ret.shape == (2, len(climbs)) and (ret[0][truth].mean() > ret[0][~truth].mean())
+    shut = replay_offsets(model, small, climbs, thetas[2:], WINDOW, MIRROR, 200, value_below=-1e9)
+    small.close()
+    np.testing.assert_array_equal(shut[0], truth)
     with pytest.raises(ValueError, match="thetas"):
         replay_offsets(model, small, climbs, np.zeros((1, 5)), WINDOW, MIRROR, 10)

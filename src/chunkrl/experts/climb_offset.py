@@ -24,6 +24,9 @@ symmetric part of ``b``. A stateless function of the observation, so the composi
 
     {"base": "../../src/chunkrl/shipped/humanoid/expert", "rise": 0.3, "hold": 1.05,
      "approach": [21 floats], "after": [21 floats]}
+
+(optionally ``approach_gain`` / ``after_gain``, a gain per joint on the base's own action, and ``value_below``, a gate
+on the base's V_o).
 """
 
 from __future__ import annotations
@@ -54,6 +57,11 @@ class ClimbOffset:
     window: ClimbSwitchConfig = ClimbSwitchConfig(hold=1.05)
     approach_gain: np.ndarray | None = None
     after_gain: np.ndarray | None = None
+    value_below: float | None = None
+    """Apply the correction only where the base's V_o is below this (None: always in the window). Why: at the
+    snapshot on arrival before a big step up the shipped expert's critic ranks the climbs that will fail below those
+    that will pass with AUC 0.96 (1,139 climbs, session 50), so a gate on V_o leaves the climbs that pass anyway
+    alone, where an ungated correction breaks ~5 % of them."""
 
     def __post_init__(self):
         a = np.asarray(self.approach, float)
@@ -68,6 +76,8 @@ class ClimbOffset:
             raise ValueError("an 'after' correction needs the window's hold (it places the after phase)")
         for k, v in parts.items():
             object.__setattr__(self, k, v)
+        if self.value_below is not None and not np.isfinite(self.value_below):
+            raise ValueError(f"value_below must be finite or None, got {self.value_below}")
 
     @property
     def has_gains(self) -> bool:
@@ -110,18 +120,25 @@ def phases(obs: np.ndarray, window: ClimbSwitchConfig) -> tuple[np.ndarray, np.n
 
 
 def correction(obs: np.ndarray, mu: np.ndarray, theta: np.ndarray, window: ClimbSwitchConfig,
-               mirror: Mirror) -> np.ndarray:
+               mirror: Mirror, value: np.ndarray | None = None, value_below: float | None = None) -> np.ndarray:
     """(B, nu) what the climb correction adds to the base's mean actions ``mu`` (B, nu) at ``obs`` (B, 65), before
     the clip. ``theta`` is :meth:`ClimbOffset.to_vector`'s, (P,), or one candidate per row, (B, P): the search
     evaluates them side by side.
 
     Right leg in stance (f = 1) the right-stance vectors apply; left (f = -1) their mirror images; in between the
     blend, so the correction is left-right equivariant. The mirror of an offset is the action's (permute, change
-    sign); of a gain, the permutation only, since the gain multiplies the base's action, which mirrors itself."""
+    sign); of a gain, the permutation only, since the gain multiplies the base's action, which mirrors itself.
+    With ``value_below``, only the rows whose ``value`` (B,) (the base's V_o at ``obs``) is below it."""
     mu = np.asarray(mu, float)
     theta = np.broadcast_to(np.asarray(theta, float), (len(mu), np.shape(theta)[-1]))
     parts = _split(theta, mu.shape[1])
     in_approach, in_after = phases(obs, window)
+    if value_below is not None:
+        if value is None or np.shape(value) != (len(mu),):
+            raise ValueError(f"a value gate needs the base's V_o per row, ({len(mu)},); got "
+                             f"{None if value is None else np.shape(value)}")
+        low = np.asarray(value) < value_below
+        in_approach, in_after = in_approach & low, in_after & low
     f = (np.asarray(obs[:, CONTACT_RIGHT], float) - np.asarray(obs[:, CONTACT_LEFT], float))[:, None]
     r, l_ = 0.5 * (1.0 + f), 0.5 * (1.0 - f)
     out = np.zeros_like(mu)
@@ -141,12 +158,15 @@ def offset_expert(base: Expert, offset: ClimbOffset, mirror: Mirror) -> Expert:
                            f"observes {base.obs_dim}")
     if offset.approach.size != base.act_dim:
         raise ChunkRLError(f"the offset has {offset.approach.size} actions, the expert {base.act_dim}")
+    if offset.value_below is not None and not base.has_value:
+        raise ChunkRLError(f"the offset is gated on V_o but {base.source} has no value function")
 
     theta = offset.to_vector()
 
     def corrected(obs, a):
         obs = np.asarray(obs)
-        d = correction(obs, a, theta, offset.window, mirror)
+        v = None if offset.value_below is None else np.asarray(base.value(obs), float).reshape(len(obs))
+        d = correction(obs, a, theta, offset.window, mirror, v, offset.value_below)
         return np.clip(a + d, base.act_low, base.act_high).astype(np.float32)
 
     def det(obs):
@@ -168,6 +188,8 @@ def _spec(offset: ClimbOffset) -> dict:
             "after": offset.after.tolist()}
     if offset.has_gains:
         spec |= {"approach_gain": offset.approach_gain.tolist(), "after_gain": offset.after_gain.tolist()}
+    if offset.value_below is not None:
+        spec["value_below"] = offset.value_below
     return spec
 
 
@@ -191,7 +213,8 @@ def read_offset(path: str | Path) -> tuple[Path, ClimbOffset]:
     except (OSError, json.JSONDecodeError) as exc:
         raise ChunkRLError(f"cannot read {path / OFFSET_FILE}: {exc.__class__.__name__}: {exc}") from None
     missing = {"base", "approach", "after"} - set(spec)
-    unknown = set(spec) - {"base", "approach", "after", "approach_gain", "after_gain", "rise", "hold", "search"}
+    unknown = set(spec) - {"base", "approach", "after", "approach_gain", "after_gain", "value_below", "rise", "hold",
+                           "search"}
     if missing or unknown:
         raise ChunkRLError(f"{path / OFFSET_FILE} needs 'base', 'approach' and 'after' (and optionally the gains, "
                            f"'rise', 'hold', 'search'); missing {sorted(missing)}, unknown {sorted(unknown)}")
@@ -201,7 +224,9 @@ def read_offset(path: str | Path) -> tuple[Path, ClimbOffset]:
                                hold=None if hold is None else float(hold))
     try:
         gains = [None if spec.get(k) is None else np.asarray(spec[k], float) for k in ("approach_gain", "after_gain")]
-        offset = ClimbOffset(np.asarray(spec["approach"], float), np.asarray(spec["after"], float), window, *gains)
+        vb = spec.get("value_below")
+        offset = ClimbOffset(np.asarray(spec["approach"], float), np.asarray(spec["after"], float), window, *gains,
+                             None if vb is None else float(vb))
     except ValueError as exc:
         raise ChunkRLError(f"{path / OFFSET_FILE}: {exc}") from None
     return (base if base.is_absolute() else path / base), offset

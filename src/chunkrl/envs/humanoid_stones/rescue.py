@@ -219,11 +219,14 @@ def search(model, env: HumanoidStonesVecEnv, climb: dict, cfg: SearchConfig, rng
 
 
 def replay_offsets(model, env: HumanoidStonesVecEnv, climbs: list[dict], thetas: np.ndarray, window, mirror,
-                   horizon: int) -> np.ndarray:
+                   horizon: int, value_below: float | None = None, with_return: bool = False):
     """(K, len(climbs)) bool: True where the deterministic replay from the climb's snapshot, with candidate k's climb
     correction (``thetas`` (K, 2 nu) or (K, 4 nu): ``experts/climb_offset.py``'s vector) added to the mean action, arrived
     on its stone + 1 within ``horizon`` steps. Every (candidate, climb) pair is one row; the pairs go through the batch
-    ``env.num_envs`` at a time, so the candidates of one search iteration meet the same climbs (paired)."""
+    ``env.num_envs`` at a time, so the candidates of one search iteration meet the same climbs (paired).
+    ``value_below``: the correction's gate on the model's V_o (``ClimbOffset.value_below``). ``with_return``: also
+    the (K, len(climbs)) reward each replay collected over the whole ``horizon`` (to the fall, if it fell), passed or
+    not: what the walk gets, where the pass stops at the next stone and misses harm that comes later."""
     from chunkrl.experts.climb_offset import correction
 
     thetas = np.atleast_2d(np.asarray(thetas, float))
@@ -232,6 +235,7 @@ def replay_offsets(model, env: HumanoidStonesVecEnv, climbs: list[dict], thetas:
         raise ValueError(f"thetas must be (K, {2 * nu}) or (K, {4 * nu}), got {thetas.shape}")
     k_of, c_of = np.divmod(np.arange(len(thetas) * len(climbs)), len(climbs))
     passed = np.zeros((len(thetas), len(climbs)), bool)
+    collected = np.zeros((len(thetas), len(climbs)))
     lo, hi = env.action_space.low, env.action_space.high
     for g in range(0, len(k_of), env.num_envs):
         ks, cs = k_of[g:g + env.num_envs], c_of[g:g + env.num_envs]
@@ -242,14 +246,19 @@ def replay_offsets(model, env: HumanoidStonesVecEnv, climbs: list[dict], thetas:
         goal = np.array([climbs[c]["stone"] + 2 for c in cs])
         live = np.zeros(env.num_envs, bool)
         live[:n] = True
+        alive = live.copy()  # not fallen (the return goes on after the pass)
         for _ in range(horizon):
             with torch.no_grad():
                 mu, _ = model.predict(obs, deterministic=True)
-            action = np.clip(mu + correction(obs, mu, cand, window, mirror), lo, hi)
-            obs, _, dones, _ = env.step(action)
+                value = None if value_below is None else \
+                    model.policy.predict_values(torch.as_tensor(obs, dtype=torch.float32)).numpy().ravel()
+            action = np.clip(mu + correction(obs, mu, cand, window, mirror, value, value_below), lo, hi)
+            obs, reward, dones, _ = env.step(action)
+            collected[ks[alive[:n]], cs[alive[:n]]] += reward[:n][alive[:n]]
+            alive[:n] &= ~dones[:n]
             reached = live[:n] & ~dones[:n] & (env.task.target[:n] >= goal)
             passed[ks[reached], cs[reached]] = True
             live[:n] &= ~(reached | dones[:n])
-            if not live.any():
+            if not (alive if with_return else live).any():
                 break
-    return passed
+    return (passed, collected) if with_return else passed
