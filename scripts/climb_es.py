@@ -36,18 +36,15 @@ from chunkrl.experts.climb_offset import ClimbOffset, read_offset, write_offset
 from chunkrl.experts.switch import ClimbSwitchConfig
 
 
-def pass_rate(passed: np.ndarray) -> tuple[float, float]:
-    """Mean and standard error of a (climbs,) bool array."""
-    p = passed.astype(float)
-    return float(p.mean()), float(p.std(ddof=1) / np.sqrt(len(p))) if len(p) > 1 else float("nan")
-
-
 def paired(base: np.ndarray, new: np.ndarray) -> dict:
     """The same climbs replayed without and with the offset: pass rates, their paired difference and its s.e., and how
     many climbs flipped each way."""
     d = new.astype(float) - base.astype(float)
+    if len(d) == 0:
+        return {"climbs": 0}
+    se = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else None  # one climb: no standard error
     return {"climbs": int(len(d)), "base": float(base.mean()), "new": float(new.mean()), "diff": float(d.mean()),
-            "diff_se": float(d.std(ddof=1) / np.sqrt(len(d))), "fell_to_passed": int((~base & new).sum()),
+            "diff_se": se, "fell_to_passed": int((~base & new).sum()),
             "passed_to_fell": int((base & ~new).sum())}
 
 
