@@ -36,14 +36,18 @@ from chunkrl.experts.climb_offset import ClimbOffset, read_offset, write_offset
 from chunkrl.experts.switch import ClimbSwitchConfig
 
 
+def mean_se(d: np.ndarray) -> tuple[float, float | None]:
+    """The mean of paired differences and its standard error (None for a single one)."""
+    return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else None
+
+
 def paired(base: np.ndarray, new: np.ndarray) -> dict:
     """The same climbs replayed without and with the offset: pass rates, their paired difference and its s.e., and how
     many climbs flipped each way."""
-    d = new.astype(float) - base.astype(float)
-    if len(d) == 0:
+    if len(base) == 0:
         return {"climbs": 0}
-    se = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else None  # one climb: no standard error
-    return {"climbs": int(len(d)), "base": float(base.mean()), "new": float(new.mean()), "diff": float(d.mean()),
+    diff, se = mean_se(new.astype(float) - base.astype(float))
+    return {"climbs": int(len(base)), "base": float(base.mean()), "new": float(new.mean()), "diff": diff,
             "diff_se": se, "fell_to_passed": int((~base & new).sum()),
             "passed_to_fell": int((base & ~new).sum())}
 
@@ -86,13 +90,10 @@ def main(argv: list[str] | None = None) -> None:
     start = None
     if a.init:  # checked before the collection, which takes minutes
         _, start = read_offset(a.init)
-        if start.window != window or (start.has_gains and not a.gains) or start.value_below != a.value_below:
-            if start.window == window and (not start.has_gains or a.gains):  # only the gate differs: take it over
-                start = ClimbOffset(start.approach, start.after, window, start.approach_gain, start.after_gain,
-                                    a.value_below)
-            else:
-                raise SystemExit(f"--init {a.init}: window {start.window}, gains {start.has_gains}; this run's "
-                                 f"{window}, {a.gains}")
+        if start.window != window or (start.has_gains and not a.gains):
+            raise SystemExit(f"--init {a.init}: window {start.window}, gains {start.has_gains}; this run's {window}, "
+                             f"{a.gains}")
+        start = replace(start, value_below=a.value_below)  # the gate is this run's
     t0 = time.time()
     sets = {}
     for name, seed in (("search", a.seed), ("test", a.test_seed)):
@@ -135,11 +136,11 @@ def main(argv: list[str] | None = None) -> None:
         step = a.lr * scale / a.sigma * (m / (1 - 0.9 ** (it + 1))) / (np.sqrt(v / (1 - 0.999 ** (it + 1))) + 1e-8)
         theta = theta + step * mask
         vs_zero = paired(passed[-1], passed[0])  # the current offset against none, on this iteration's climbs
-        ret_diff = ret[0] - ret[-1]
+        ret_diff, ret_diff_se = mean_se(ret[0] - ret[-1])
         rec = {"iteration": it, "center_pass_rate": float(passed[0].mean()), "zero_pass_rate": float(passed[-1].mean()),
                "center_minus_zero": vs_zero["diff"], "center_minus_zero_se": vs_zero["diff_se"],
                "center_return": float(ret[0].mean()), "zero_return": float(ret[-1].mean()),
-               "return_diff": float(ret_diff.mean()), "return_diff_se": float(ret_diff.std(ddof=1) / np.sqrt(len(ret_diff))),
+               "return_diff": ret_diff, "return_diff_se": ret_diff_se,
                "perturbed_mean": float(rate[1:1 + 2 * a.pairs].mean()),
                "pair_diff_abs_mean": float(np.abs(plus - minus).mean()), "theta_norm": float(np.linalg.norm(theta)),
                "grad_norm": float(np.linalg.norm(grad)), "seconds": round(time.time() - t0, 1)}
@@ -158,9 +159,9 @@ def main(argv: list[str] | None = None) -> None:
                "test_reproduced": bool((res[0] == truth).all()), "test": paired(res[0], res[1]),
                "test_failed_climbs": paired(res[0][~truth], res[1][~truth]),
                "test_passed_climbs": paired(res[0][truth], res[1][truth]),
-               "test_return": {"base": float(test_ret[0].mean()), "new": float(test_ret[1].mean()),
-                               "diff": float((test_ret[1] - test_ret[0]).mean()),
-                               "diff_se": float((test_ret[1] - test_ret[0]).std(ddof=1) / np.sqrt(len(test)))},
+               "test_return": dict(zip(("base", "new", "diff", "diff_se"),
+                                       (float(test_ret[0].mean()), float(test_ret[1].mean()),
+                                        *mean_se(test_ret[1] - test_ret[0])))),
                "theta": theta.tolist(), "seconds": round(time.time() - t0, 1)}
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     print(json.dumps({k: summary[k] for k in ("test_reproduced", "test", "test_return", "seconds")}), flush=True)

@@ -23,15 +23,16 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.stats import mannwhitneyu
 
 from chunkrl.envs.humanoid_stones.landing import BIG_STEP_DZ
 from chunkrl.envs.humanoid_stones.probe import expert_batch
-from chunkrl.envs.humanoid_stones.rescue import _load, collect, replay_offsets
+from chunkrl.envs.humanoid_stones.rescue import collect, load_snapshots, replay_offsets
 from chunkrl.envs.mirror import task_mirror
 from chunkrl.experts.climb_offset import read_offset
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from climb_es import paired  # noqa: E402
+from climb_es import mean_se, paired  # noqa: E402
 
 
 def snapshot_values(model, env, climbs: list[dict]) -> np.ndarray:
@@ -39,17 +40,16 @@ def snapshot_values(model, env, climbs: list[dict]) -> np.ndarray:
     out = []
     for g in range(0, len(climbs), env.num_envs):
         group = climbs[g:g + env.num_envs]
-        obs = _load(env, [c["snap"] for c in group])[:len(group)]
+        obs = load_snapshots(env, [c["snap"] for c in group])[:len(group)]
         with torch.no_grad():
             out.append(model.policy.predict_values(torch.as_tensor(obs, dtype=torch.float32)).numpy().ravel())
     return np.concatenate(out)
 
 
 def auc(score: np.ndarray, positive: np.ndarray) -> float:
-    """P(score of a positive > score of a negative), ties counted half (the Mann-Whitney U over the pair count)."""
+    """P(score of a positive > score of a negative), ties counted half: the Mann-Whitney U over the pair count."""
     pos, neg = score[positive], score[~positive]
-    greater = (pos[:, None] > neg[None, :]).sum() + 0.5 * (pos[:, None] == neg[None, :]).sum()
-    return float(greater / (len(pos) * len(neg)))
+    return float(mannwhitneyu(pos, neg).statistic / (len(pos) * len(neg)))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -98,9 +98,9 @@ def main(argv: list[str] | None = None) -> None:
             theta = o.to_vector()
             res, ret = replay_offsets(model, env, test, np.stack([np.zeros_like(theta), theta]), o.window, mirror,
                                       a.horizon, o.value_below, with_return=True)
+            rd, rd_se = mean_se(ret[1] - ret[0])
             r = {"value_below": thr, "reproduced": bool((res[0] == truth).all()), **paired(res[0], res[1]),
-                 "return_diff": float((ret[1] - ret[0]).mean()),
-                 "return_diff_se": float((ret[1] - ret[0]).std(ddof=1) / np.sqrt(len(test)))}
+                 "return_diff": rd, "return_diff_se": rd_se}
             out["offsets"].setdefault(d, {})[label] = r
             print(d, label, json.dumps(r), flush=True)
     env.close()

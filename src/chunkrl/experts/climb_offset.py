@@ -41,7 +41,7 @@ from chunkrl.envs.humanoid_stones.task import OBS_DIM_BEHIND, OBS_ROBOT
 from chunkrl.envs.mirror import Mirror
 from chunkrl.errors import ChunkRLError
 from chunkrl.experts.expert import Expert
-from chunkrl.experts.switch import BEHIND_DZ, TARGET_DZ, ClimbSwitchConfig
+from chunkrl.experts.switch import ClimbSwitchConfig, climb_window
 
 OFFSET_FILE = "offset.json"
 CONTACT_RIGHT, CONTACT_LEFT = OBS_ROBOT - 2, OBS_ROBOT - 1  # task.py _observe: foot contacts (right, left)
@@ -110,12 +110,8 @@ def _split(theta: np.ndarray, nu: int) -> list:
 
 def phases(obs: np.ndarray, window: ClimbSwitchConfig) -> tuple[np.ndarray, np.ndarray]:
     """(B, 65) observations -> ((B,) approach, (B,) after) bool, disjoint."""
-    obs = np.asarray(obs)
-    if obs.ndim != 2 or obs.shape[1] != OBS_DIM_BEHIND:
-        raise ValueError(f"the climb offset reads the stone behind the target: wants obs (B, {OBS_DIM_BEHIND}), "
-                         f"got {obs.shape}")
-    approach = obs[:, TARGET_DZ] - obs[:, BEHIND_DZ] > window.rise
-    after = np.zeros_like(approach) if window.hold is None else ~approach & (obs[:, BEHIND_DZ] > -window.hold)
+    approach = climb_window(obs, replace(window, hold=None))  # the switch's window: its checks, its rise
+    after = climb_window(obs, window) & ~approach if window.hold is not None else np.zeros_like(approach)
     return approach, after
 
 
@@ -165,7 +161,12 @@ def offset_expert(base: Expert, offset: ClimbOffset, mirror: Mirror) -> Expert:
 
     def corrected(obs, a):
         obs = np.asarray(obs)
-        v = None if offset.value_below is None else np.asarray(base.value(obs), float).reshape(len(obs))
+        v = None
+        if offset.value_below is not None:  # the critic only on the rows in the climb window (a few % of a walk)
+            w = climb_window(obs, offset.window)
+            v = np.full(len(obs), np.inf)
+            if w.any():
+                v[w] = np.asarray(base.value(obs[w]), float).reshape(-1)
         d = correction(obs, a, theta, offset.window, mirror, v, offset.value_below)
         return np.clip(a + d, base.act_low, base.act_high).astype(np.float32)
 

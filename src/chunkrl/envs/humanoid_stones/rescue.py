@@ -98,7 +98,7 @@ def collect(model, env: HumanoidStonesVecEnv, dz_min: float, steps: int, visited
     return done_climbs
 
 
-def _load(env: HumanoidStonesVecEnv, snaps: list) -> np.ndarray:
+def load_snapshots(env: HumanoidStonesVecEnv, snaps: list) -> np.ndarray:
     """Rows 0..len(snaps)-1 := the snapshots; -> their observations."""
     for r, snap in enumerate(snaps):
         put_row(env, r, snap)
@@ -117,7 +117,7 @@ def replay(model, env: HumanoidStonesVecEnv, climbs: list[dict], rollouts: int, 
     for g in range(0, len(climbs), per):
         group = climbs[g:g + per]
         rows = np.arange(len(group) * rollouts)
-        obs = _load(env, [c["snap"] for c in group for _ in range(rollouts)])
+        obs = load_snapshots(env, [c["snap"] for c in group for _ in range(rollouts)])
         goal = np.repeat([c["stone"] + 2 for c in group], rollouts)
         live = np.zeros(env.num_envs, bool)
         live[rows] = True
@@ -185,7 +185,7 @@ def search(model, env: HumanoidStonesVecEnv, climb: dict, cfg: SearchConfig, rng
     for _ in range(cfg.iterations):
         z = mean + std * rng.standard_normal((n, knots, nu))
         offset = (1 - w) * z[:, lo] + w * z[:, lo + 1]  # (n, horizon, nu)
-        obs = _load(env, [climb["snap"]] * n)
+        obs = load_snapshots(env, [climb["snap"]] * n)
         obs_hist = np.zeros((cfg.horizon, n, obs.shape[1]), np.float32)
         act_hist = np.zeros((cfg.horizon, n, nu), np.float32)
         score, live, ok = np.zeros(n), np.ones(n, bool), np.zeros(n, bool)
@@ -240,7 +240,7 @@ def replay_offsets(model, env: HumanoidStonesVecEnv, climbs: list[dict], thetas:
     for g in range(0, len(k_of), env.num_envs):
         ks, cs = k_of[g:g + env.num_envs], c_of[g:g + env.num_envs]
         n = len(ks)
-        obs = _load(env, [climbs[c]["snap"] for c in cs])
+        obs = load_snapshots(env, [climbs[c]["snap"] for c in cs])
         cand = np.zeros((env.num_envs, thetas.shape[1]))  # the batch's spare rows: no correction
         cand[:n] = thetas[ks]
         goal = np.array([climbs[c]["stone"] + 2 for c in cs])
