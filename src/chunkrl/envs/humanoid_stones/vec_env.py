@@ -159,5 +159,13 @@ class HumanoidStonesVecEnv(VecEnv):
             self._next_seed = [seed + i * 1_000_003 for i in range(self.num_envs)]
         return [None] * self.num_envs
 
+    def seed_rows(self, seeds) -> None:
+        """Row i's next reset uses ``seeds[i]`` (then ``seeds[i] + 1``, ..): episode i of ``chunkrl evaluate --seed S``
+        has the layout of row i after ``seed_rows(range(S, S + n))`` and a reset."""
+        seeds = [int(s) for s in seeds]
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"seed_rows needs {self.num_envs} seeds, got {len(seeds)}")
+        self._next_seed = seeds
+
     def get_images(self):
         return [None] * self.num_envs
