@@ -49,7 +49,10 @@ def main(argv: list[str] | None = None) -> None:
     for f in ("horizon", "check_every", "iterations", "knot_every", "init_std", "elite", "enough",
               "value_weight", "min_arrivals"):
         default = getattr(LookaheadConfig, f)
-        p.add_argument("--" + f.replace("_", "-"), type=type(default), default=default)
+        p.add_argument("--" + f.replace("_", "-"), type=type(default), default=default,
+                       help=f"LookaheadConfig.{f} (default {default})")
+    p.add_argument("--no-prefer-standing", dest="prefer_standing", action="store_false",
+                   help="LookaheadConfig.prefer_standing False: a stand scores as a fall")
     p.add_argument("--out", required=True, help="JSON file")
     a = p.parse_args(argv)
     cfg = LookaheadConfig(**{f: getattr(a, f) for f in LookaheadConfig.__dataclass_fields__})

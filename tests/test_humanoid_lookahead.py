@@ -6,7 +6,7 @@ import pytest
 import torch
 from stable_baselines3 import PPO
 
-from chunkrl.envs.humanoid_stones.lookahead import LookaheadConfig, guarded_walk, rollout, search
+from chunkrl.envs.humanoid_stones.lookahead import LookaheadConfig, candidate_score, guarded_walk, rollout, search
 from chunkrl.envs.humanoid_stones.probe import take_row
 from chunkrl.envs.humanoid_stones.rescue import PASS_SCORE
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
@@ -45,6 +45,18 @@ def test_config_refuses_bad_values():
                 {"value_weight": -1.0}, {"min_arrivals": -1}):
         with pytest.raises(ValueError):
             LookaheadConfig(**bad)
+
+
+def test_candidate_score_ranks_a_pass_over_a_stand_over_a_fall_unless_told_not_to():
+    """Outcomes: a pass with little reward, a stand with much, a fall with more still (fell, passed, reward, V)."""
+    fell, passed = np.array([False, False, True]), np.array([True, False, False])
+    collected, value = np.array([10.0, 500.0, 900.0]), np.array([100.0, 300.0, 0.0])
+    s = candidate_score(fell, passed, collected, value, LookaheadConfig())
+    assert s[0] > s[1] > s[2]
+    s = candidate_score(fell, passed, collected, value, LookaheadConfig(prefer_standing=False))
+    assert s[0] > s[2] > s[1]  # a stand is a failure like a fall: the one with more reward and V ranks first
+    s = candidate_score(fell, passed, collected, value, LookaheadConfig(value_weight=0.0))
+    assert s[0] - s[1] == pytest.approx(10.0 - (500.0 - PASS_SCORE))  # V dropped: the reward and the penalty
 
 
 def test_rollout_from_a_snapshot_is_the_walks_future_and_search_never_does_worse_than_its_plan():
@@ -88,9 +100,8 @@ def test_rollout_from_a_snapshot_is_the_walks_future_and_search_never_does_worse
     base = np.zeros((h, nu))
     best, info = search(model, searcher, snaps[i], base, cfg, np.random.default_rng(0))
     assert best.shape == (h, nu) and info["row_steps"] == 8 * h and len(info["survivors"]) == 1
-    score = lambda f, p, c, v: c + v - PASS_SCORE * (~p) - PASS_SCORE * f  # noqa: E731
     again = rollout(model, other, [snaps[i]] * 2, np.stack([base, best]), cfg.min_arrivals)
-    s_base, s_best = score(*again)
+    s_base, s_best = candidate_score(*again, cfg)
     assert s_best >= s_base
     assert bool(again[0][1]) == info["fell"] and bool(again[1][1]) == info["passed"]
     with pytest.raises(ValueError, match="elite"):

@@ -50,6 +50,10 @@ class LookaheadConfig:
     min_arrivals: int = 1
     """Stones a replay must arrive on within the horizon to pass (with no fall): without it the first search's
     survivors stood still (4 episodes: all 1,000 steps long, one of them 700 steps on stone 6)."""
+    prefer_standing: bool = True
+    """Among the candidates that do not pass, rank one that stays up (a stand) above every fall. False: a stand
+    scores as a fall, so a search without a pass keeps the walk going (the candidate with the most reward and V),
+    and the row is searched again on its next arrival, from a new state."""
 
     def __post_init__(self):
         if min(self.horizon, self.check_every, self.iterations, self.knot_every, self.elite, self.enough) < 1 \
@@ -107,12 +111,19 @@ def rollout(model, env: HumanoidStonesVecEnv, snaps: list, offsets: np.ndarray, 
     return fell, passed, collected, value
 
 
+def candidate_score(fell: np.ndarray, passed: np.ndarray, collected: np.ndarray, value: np.ndarray,
+                    cfg: LookaheadConfig) -> np.ndarray:
+    """:func:`search`'s ranking of :func:`rollout`'s outcomes: the reward collected plus ``value_weight`` x V at the
+    end, minus PASS_SCORE for not passing and PASS_SCORE more for a fall (``cfg.prefer_standing``; else for any
+    failure to pass), so a pass outranks a stand and, by default, a stand a fall."""
+    return collected + cfg.value_weight * value - PASS_SCORE * (~passed) \
+        - PASS_SCORE * (fell if cfg.prefer_standing else ~passed)
+
+
 def search(model, env: HumanoidStonesVecEnv, snap, base: np.ndarray, cfg: LookaheadConfig,
            rng: np.random.Generator) -> tuple[np.ndarray, dict]:
     """The cross-entropy method over an offset added to ``base`` ((horizon, nu): the plan the row follows now), every
-    row of ``env`` one candidate from ``snap``. Score: reward collected + ``value_weight`` x V at the end, minus
-    PASS_SCORE for not passing (:func:`rollout`) and PASS_SCORE more for a fall: a pass outranks a stand, a stand a
-    fall. -> (the best offset found, base included, as (horizon, nu); {"survivors": passes per iteration, "fell":
+    row of ``env`` one candidate from ``snap``, ranked by :func:`candidate_score`. -> (the best offset found, base included, as (horizon, nu); {"survivors": passes per iteration, "fell":
     whether even the best falls, "passed": whether the best passes, "row_steps": the steps simulated})."""
     n, (horizon, nu) = env.num_envs, base.shape
     if n < cfg.elite + 1:
@@ -129,7 +140,7 @@ def search(model, env: HumanoidStonesVecEnv, snap, base: np.ndarray, cfg: Lookah
         z[0] = 0.0  # the plan as it is, so the search never returns worse than it
         offsets = base[None] + (1 - w) * z[:, lo] + w * z[:, lo + 1]
         fell, passed, collected, value = rollout(model, env, [snap] * n, offsets, cfg.min_arrivals)
-        score = collected + cfg.value_weight * value - PASS_SCORE * (~passed) - PASS_SCORE * fell
+        score = candidate_score(fell, passed, collected, value, cfg)
         survivors.append(int(passed.sum()))
         k = int(np.argmax(score))
         if score[k] > best_score:
