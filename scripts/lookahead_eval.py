@@ -53,6 +53,8 @@ def main(argv: list[str] | None = None) -> None:
                        help=f"LookaheadConfig.{f} (default {default})")
     p.add_argument("--no-prefer-standing", dest="prefer_standing", action="store_false",
                    help="LookaheadConfig.prefer_standing False: a stand scores as a fall")
+    p.add_argument("--keep-plan-without-pass", action="store_true",
+                   help="LookaheadConfig.keep_plan_without_pass: install passes only")
     p.add_argument("--out", required=True, help="JSON file")
     a = p.parse_args(argv)
     cfg = LookaheadConfig(**{f: getattr(a, f) for f in LookaheadConfig.__dataclass_fields__})

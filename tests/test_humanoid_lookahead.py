@@ -1,6 +1,8 @@
 """The lookahead guard (envs/humanoid_stones/lookahead.py): its replays are the walk's future, its search never
 returns worse than the plan it starts from, and without a checker it is the plain walk."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -122,3 +124,25 @@ def test_guarded_walk_without_a_checker_is_the_plain_walk_and_with_one_never_mis
     with pytest.raises(ValueError, match="checker"):
         guarded_walk(model, env, batch(1), batch(8), LookaheadConfig(), np.random.default_rng(0))
     env.close()
+
+
+def test_a_guard_that_installs_passes_only_leaves_the_walk_alone_when_no_replay_can_pass():
+    """min_arrivals beyond any horizon: no replay passes (short of the time limit), so every check searches and,
+    with keep_plan_without_pass, none of what it finds is installed: the walk is the plain walk to the bit. Without
+    it, the stands the searches find are installed and the walk changes."""
+    model = PPO.load(EXPERT, device="cpu")
+    env = batch(2)
+    env.seed_rows(SEEDS[:2])
+    ret, length, fell = plain_walk(model, env)
+    cfg = LookaheadConfig(horizon=30, iterations=1, elite=4, enough=1, min_arrivals=100, keep_plan_without_pass=True)
+    checker, searcher = batch(2, seed=7), batch(8, seed=8)
+    env.seed_rows(SEEDS[:2])
+    walk = guarded_walk(model, env, checker, searcher, cfg, np.random.default_rng(0))
+    np.testing.assert_allclose(walk["returns"], ret, rtol=1e-9)
+    assert walk["lengths"] == length.tolist() and walk["searches"] == walk["checks"] > 0
+    env.seed_rows(SEEDS[:2])
+    walk = guarded_walk(model, env, checker, searcher, replace(cfg, keep_plan_without_pass=False),
+                        np.random.default_rng(0))
+    assert walk["lengths"] != length.tolist() or not np.allclose(walk["returns"], ret)
+    for e in (env, checker, searcher):
+        e.close()

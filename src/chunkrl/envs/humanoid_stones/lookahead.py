@@ -53,7 +53,11 @@ class LookaheadConfig:
     prefer_standing: bool = True
     """Among the candidates that do not pass, rank one that stays up (a stand) above every fall. False: a stand
     scores as a fall, so a search without a pass keeps the walk going (the candidate with the most reward and V),
-    and the row is searched again on its next arrival, from a new state."""
+    and the row is searched again on its next arrival, from a new state. (On 20 level-5 episodes the stands won
+    anyway: their V is high.)"""
+    keep_plan_without_pass: bool = False
+    """A search that finds no pass leaves the row's plan as it was: the walk goes on as it would have (and falls where
+    it would have, unless a later search from a new state passes). The guard then only ever installs passes."""
 
     def __post_init__(self):
         if min(self.horizon, self.check_every, self.iterations, self.knot_every, self.elite, self.enough) < 1 \
@@ -193,6 +197,9 @@ def guarded_walk(model, env: HumanoidStonesVecEnv, checker: HumanoidStonesVecEnv
                     out["searches_fell"] += info["fell"]
                     out["searches_stood"] += not info["fell"] and not info["passed"]
                     out["row_steps"] += info["row_steps"]
+                    if not info["passed"] and cfg.keep_plan_without_pass:
+                        plan[i] = remaining[j]
+                        continue
                     if info["fell"]:
                         continue
                 safe_until[i] = step + h
