@@ -6,7 +6,7 @@ replay that falls (or stands: fewer than ``--min-arrivals`` new stones) starts a
 that passes. The batched walk is not evaluate's single env to the bit (the walk is chaotic and the two differ in the
 last bits), so the plain walk here is the baseline, run side by side. Written to ``--out`` (JSON): both walks' returns,
 stones, falls, stalls (up at the end but no stone in the last ``--horizon`` steps) per episode, the paired
-difference of the returns, and what the guard did and cost.
+difference of the returns, and what the guard did and cost (``events``: every check and search).
 
     python scripts/lookahead_eval.py --policy src/chunkrl/shipped/humanoid/expert/model.zip --episodes 20 \\
         --out results/humanoid/lookahead/shipped-level5-seed10000.json
@@ -73,7 +73,9 @@ def main(argv: list[str] | None = None) -> None:
             checker.reset()
             searcher.reset()
         t0 = time.time()
-        walks[name] = guarded_walk(model, env, checker, searcher, cfg, np.random.default_rng(a.rng))
+        events = []
+        walks[name] = guarded_walk(model, env, checker, searcher, cfg, np.random.default_rng(a.rng), events)
+        walks[name]["events"] = events
         seconds[name] = round(time.time() - t0, 1)
         for e in (env, checker, searcher):
             if e is not None:

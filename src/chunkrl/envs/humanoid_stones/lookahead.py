@@ -158,7 +158,8 @@ def search(model, env: HumanoidStonesVecEnv, snap, base: np.ndarray, cfg: Lookah
 
 
 def guarded_walk(model, env: HumanoidStonesVecEnv, checker: HumanoidStonesVecEnv | None,
-                 searcher: HumanoidStonesVecEnv | None, cfg: LookaheadConfig, rng: np.random.Generator) -> dict:
+                 searcher: HumanoidStonesVecEnv | None, cfg: LookaheadConfig, rng: np.random.Generator,
+                 events: list | None = None) -> dict:
     """One deterministic episode per row of ``env`` (from its reset; set the rows' seeds first), each row's actions
     its mean action plus its plan's offset. With ``checker`` and ``searcher`` (batches of the same body; ``checker``
     at least ``env.num_envs`` rows) the rows are checked and searched as the module says; with None the plain walk.
@@ -166,7 +167,8 @@ def guarded_walk(model, env: HumanoidStonesVecEnv, checker: HumanoidStonesVecEnv
     -> {"returns", "lengths", "stones", "fell", "last_arrival" (the step of the row's last arrival on a stone):
     per row; "checks", "searches", "searches_fell" (the best offset still fell), "searches_stood" (it stood: up but
     short of ``min_arrivals``), "mispredicted" (checks that the row survives ``horizon`` steps after which it fell
-    within them), "row_steps" (steps simulated in checks and searches)}."""
+    within them), "row_steps" (steps simulated in checks and searches)}. ``events``: if a list, each check is
+    appended to it as {"step", "row", "passed"} and, where it searched, the search's info and "installed"."""
     guard = checker is not None and searcher is not None
     if guard and checker.num_envs < env.num_envs:
         raise ValueError(f"the checker ({checker.num_envs} envs) must hold every row of the walk ({env.num_envs})")
@@ -191,8 +193,12 @@ def guarded_walk(model, env: HumanoidStonesVecEnv, checker: HumanoidStonesVecEnv
             out["row_steps"] += checker.num_envs * h
             for j, i in enumerate(rows):
                 plan[i], pos[i] = remaining[j], 0
+                event = {"step": step, "row": int(i), "passed": bool(ok[j])}
+                if events is not None:
+                    events.append(event)
                 if not ok[j]:
                     plan[i], info = search(model, searcher, snaps[j], remaining[j], cfg, rng)
+                    event.update(info, installed=not (cfg.keep_plan_without_pass and not info["passed"]))
                     out["searches"] += 1
                     out["searches_fell"] += info["fell"]
                     out["searches_stood"] += not info["fell"] and not info["passed"]
