@@ -1,0 +1,73 @@
+"""The walker with and without a hand-over to the stander, on the same layouts (session 53; envs/humanoid_stones/stand.py).
+
+Row i of each batch runs episode i of ``chunkrl evaluate --seed S`` (``seed_rows``), deterministic: first the plain
+walk, then, for each ``--thresholds`` value, the walk that hands over to the stander on the first arrival whose walker
+V_o is below it. Written to ``--out`` (JSON): per walk the returns, stones, falls, stops per episode, the summary and
+the paired differences of return and stones against the plain walk.
+
+    python scripts/stand_eval.py --stander training/humanoid-stander/model.zip --thresholds 150 200 250 \\
+        --out results/humanoid/stand/level5-seed10000.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+from stable_baselines3 import PPO
+
+from chunkrl.envs.humanoid_stones.probe import expert_batch
+from chunkrl.envs.humanoid_stones.stand import stop_walk
+from chunkrl.nets import atomic_write_json
+
+
+def paired(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    d = np.asarray(y, float) - np.asarray(x, float)
+    return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan")
+
+
+def summarise(walk: dict) -> dict:
+    r = np.array(walk["returns"])
+    stopped = np.array(walk["stopped_at"]) >= 0
+    return {"mean": float(r.mean()), "stderr": float(r.std(ddof=1) / np.sqrt(len(r))) if len(r) > 1 else None,
+            "fall_rate": float(np.mean(walk["fell"])), "stop_rate": float(stopped.mean()),
+            "fall_rate_after_stop": float(np.mean(np.array(walk["fell"])[stopped])) if stopped.any() else None,
+            "mean_stones": float(np.mean(walk["stones"])), "mean_length": float(np.mean(walk["lengths"]))}
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--policy", default="src/chunkrl/shipped/humanoid/expert/model.zip", help="the walker (SB3 .zip)")
+    p.add_argument("--stander", required=True, help="the stander (SB3 .zip, scripts/stand_train.py)")
+    p.add_argument("--thresholds", type=float, nargs="+", required=True, help="walker V_o below which to stop")
+    p.add_argument("--first-stone", type=int, default=1, help="no stop before arriving on this stone")
+    p.add_argument("--level", type=int, default=5)
+    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--seed", type=int, default=10000, help="episode i has evaluate's layout for seed + i")
+    p.add_argument("--out", required=True, help="JSON file")
+    a = p.parse_args(argv)
+    walker, env = expert_batch(a.policy, a.level, a.episodes, a.seed)
+    stander = PPO.load(a.stander, device="cpu")
+    rows = [a.seed + i for i in range(a.episodes)]
+    res = {"args": vars(a), "walks": {}}
+    t0 = time.time()
+    for thr in [float("-inf"), *a.thresholds]:
+        env.seed_rows(rows)
+        walk = stop_walk(walker, stander, env, thr, first_stone=a.first_stone)
+        s = summarise(walk)
+        key = "plain" if thr == float("-inf") else f"{thr:g}"
+        if key != "plain":
+            plain = res["walks"]["plain"]
+            s["paired_return"] = paired(plain["returns"], walk["returns"])
+            s["paired_stones"] = paired(plain["stones"], walk["stones"])
+        res["walks"][key] = {**walk, "summary": s}
+        print(key, {k: (round(v, 3) if isinstance(v, float) else v) for k, v in s.items()}, flush=True)
+    res["seconds"] = time.time() - t0
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(a.out, res)
+
+
+if __name__ == "__main__":
+    main()

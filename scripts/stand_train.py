@@ -1,0 +1,144 @@
+"""Fine-tune a stander from the walker with PPO, from the walk's hard arrivals (session 53; envs/humanoid_stones/stand.py).
+
+The walker's deterministic level-5 walk is collected (``--collect-batches`` x ``--envs`` episodes from seed
+``--collect-seed``, layouts no evaluation uses), every arrival kept as a snapshot with the walker's V_o; the arrivals
+with V_o below the ``--quantile`` quantile start the stander's episodes (``StandVecEnv``: the task's reward without
+progress, step and target bonus; a fall or ``--horizon`` steps ends one). The first ``--critic-warmup`` updates fit
+the critic alone (the walker's V_o values its walk, not a stand). Checkpoints (``model.zip``, atomic) and a log
+(``log.jsonl``) go to ``--out`` every update; started again with the same ``--out``, it resumes from ``model.zip``.
+
+    python scripts/stand_train.py --out training/humanoid-stander --timesteps 4000000
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+
+from chunkrl.envs.humanoid_stones.probe import expert_batch
+from chunkrl.envs.humanoid_stones.stand import StandVecEnv, collect_arrivals
+from chunkrl.nets import atomic_write_json
+
+
+class Log(BaseCallback):
+    """Per update: the finished episodes' falls and lengths, PPO's statistics; an atomic checkpoint."""
+
+    def __init__(self, out: Path, warmup: int, actor_params: list, t0: float):
+        super().__init__()
+        self.out, self.warmup, self.actor_params, self.t0 = out, warmup, actor_params, t0
+        self.ep_len, self.ep_fell, self.ep_ret = [], [], []
+        self._len = self._ret = None
+        self.updates = 0
+
+    def _on_training_start(self) -> None:
+        n = self.training_env.num_envs
+        self._len, self._ret = np.zeros(n, int), np.zeros(n)
+        self._freeze(self._count() < self.warmup)
+
+    def _count(self) -> int:
+        p = self.out / "log.jsonl"
+        return sum(1 for _ in p.open()) if p.exists() else 0
+
+    def _freeze(self, frozen: bool) -> None:
+        for p in self.actor_params:
+            p.requires_grad_(not frozen)
+
+    def _on_step(self) -> bool:
+        r, dones, infos = self.locals["rewards"], self.locals["dones"], self.locals["infos"]
+        self._len += 1
+        self._ret += r
+        for i in np.flatnonzero(dones):
+            self.ep_len.append(int(self._len[i]))
+            self.ep_fell.append(bool(infos[i]["fell"]))
+            self.ep_ret.append(float(self._ret[i]))
+            self._len[i], self._ret[i] = 0, 0.0
+        return True
+
+    def _on_rollout_end(self) -> None:
+        done = self._count()
+        self._freeze(done < self.warmup)  # the update that follows this rollout
+        logger = self.model.logger.name_to_value
+        row = {"update": done, "timesteps": int(self.model.num_timesteps), "seconds": time.time() - self.t0,
+               "episodes": len(self.ep_len), "fall_rate": float(np.mean(self.ep_fell)) if self.ep_fell else None,
+               "mean_length": float(np.mean(self.ep_len)) if self.ep_len else None,
+               "mean_return": float(np.mean(self.ep_ret)) if self.ep_ret else None,
+               "actor_frozen": done < self.warmup,
+               **{k.split("/")[-1]: float(v) for k, v in logger.items() if k.startswith("train/")}}
+        # train/ values are the previous update's (SB3 logs them after train()); kept as such
+        with (self.out / "log.jsonl").open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        tmp = self.out / "model.tmp.zip"
+        self.model.save(tmp)
+        os.replace(tmp, self.out / "model.zip")
+        print(json.dumps({k: row[k] for k in ("update", "timesteps", "episodes", "fall_rate", "mean_length",
+                                              "mean_return")}), flush=True)
+        self.ep_len, self.ep_fell, self.ep_ret = [], [], []
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--policy", default="src/chunkrl/shipped/humanoid/expert/model.zip", help="the walker (SB3 .zip)")
+    p.add_argument("--out", required=True, help="run directory (model.zip, log.jsonl, config.json)")
+    p.add_argument("--level", type=int, default=5)
+    p.add_argument("--envs", type=int, default=100)
+    p.add_argument("--collect-batches", type=int, default=2)
+    p.add_argument("--collect-seed", type=int, default=500000)
+    p.add_argument("--quantile", type=float, default=0.4, help="start from the arrivals with V_o below this quantile")
+    p.add_argument("--horizon", type=int, default=400, help="stand steps per episode (then a time limit)")
+    p.add_argument("--lr", type=float, default=3e-5)
+    p.add_argument("--std", type=float, default=0.06, help="the stander's action std at the start")
+    p.add_argument("--target-kl", type=float, default=0.03)
+    p.add_argument("--critic-warmup", type=int, default=3, help="first updates with the actor frozen")
+    p.add_argument("--timesteps", type=int, default=4_000_000, help="total, counting earlier sessions'")
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args(argv)
+    if not 0.0 < a.quantile <= 1.0:
+        p.error("--quantile must be in (0, 1]")
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+
+    walker, env = expert_batch(a.policy, a.level, a.envs, a.collect_seed)
+    t0 = time.time()
+    snaps, vals = [], []
+    for b in range(a.collect_batches):
+        env.seed_rows([a.collect_seed + b * a.envs + i for i in range(a.envs)])
+        arr = collect_arrivals(walker, env)
+        snaps += arr.snaps
+        vals.append(arr.value)
+    vals = np.concatenate(vals)
+    cut = float(np.quantile(vals, a.quantile))
+    hard = [s for s, v in zip(snaps, vals) if v < cut]
+    print(f"{len(snaps)} arrivals in {time.time() - t0:.0f} s; V_o quantile {a.quantile}: {cut:.1f}; "
+          f"{len(hard)} starts", flush=True)
+    config = {**vars(a), "arrivals": len(snaps), "starts": len(hard), "value_cut": cut}
+    atomic_write_json(out / "config.json", config)
+
+    stand_env = StandVecEnv(env, hard, a.horizon, seed=a.seed)
+    resume = (out / "model.zip").exists()
+    custom = {"learning_rate": a.lr, "target_kl": a.target_kl}
+    model = PPO.load(out / "model.zip" if resume else a.policy, env=stand_env, device="cpu", custom_objects=custom)
+    if not resume:
+        with torch.no_grad():
+            model.policy.log_std.fill_(math.log(a.std))
+        model.num_timesteps = 0  # --timesteps counts the stander's own steps, not the walker's 492.8M
+    pol = model.policy
+    actor = [pol.log_std, *pol.mlp_extractor.policy_net.parameters(), *pol.action_net.parameters()]
+    remaining = a.timesteps - model.num_timesteps
+    if remaining <= 0:
+        print(f"already at {model.num_timesteps} steps")
+        return
+    model.learn(remaining, callback=Log(out, a.critic_warmup, actor, t0), reset_num_timesteps=False)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,189 @@
+"""Stopping on a stone: a stander trained from the walk's hard arrivals, and a walk that hands over to it (session 53).
+
+Why: session 51's lookahead guard, with the simulator as a perfect model 150 steps ahead, stopped the level-5 falls
+(0.95 -> 0.10 over 20 episodes) only by standing still, and the task's return pays for a stand (the tall bonus, about
++0.9 a step net of effort) while the stones reached hardly moved (13.5 -> 13.3). Session 50 found the walker's critic
+foresees its failed climbs at the arrival before them (AUC 0.956). So: stop where the critic expects a fall. The
+walker cannot stop by itself (told that the stone it stands on is the target and the next, 20 of 20 level-5 episodes
+fell within 84-140 steps; ``/tmp`` probe, session 53), so a *stander* is fine-tuned from it with PPO:
+
+- :func:`collect_arrivals`: snapshots (``probe.take_row``) of a deterministic walk at every arrival on a stone, with
+  the walker's V_o there;
+- :class:`StandVecEnv`: an SB3 vector env whose episodes start from those snapshots (the hard ones: V_o below a
+  quantile) and pay the task's reward without the terms that pay for walking on (progress, step and target bonus),
+  so the return is staying up for the least effort; an episode ends at a fall or after ``horizon`` steps (a time
+  limit, bootstrapped);
+- :func:`stop_walk`: the walker, and on the first arrival whose V_o falls below ``threshold`` the stander for the
+  rest of the episode. The hand-over is sticky, so this is a runtime of two experts, not an obs -> action
+  :class:`~chunkrl.experts.expert.Expert`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from stable_baselines3.common.vec_env import VecEnv
+
+from chunkrl.envs.humanoid_stones.probe import put_row, take_row
+from chunkrl.envs.humanoid_stones.task import TERMS
+from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
+
+WALK_TERMS = ("progress", "step_bonus", "target_bonus")
+"""The reward terms that pay for walking on; the stander's reward is the task's without them."""
+_WALK = [TERMS.index(t) for t in WALK_TERMS]
+
+
+def mean_action(model, obs: np.ndarray) -> np.ndarray:
+    with torch.no_grad():
+        mu, _ = model.predict(obs, deterministic=True)
+    return mu
+
+
+def values(model, obs: np.ndarray) -> np.ndarray:
+    with torch.no_grad():
+        return model.policy.predict_values(torch.as_tensor(obs, dtype=torch.float32)).numpy().ravel()
+
+
+@dataclass
+class Arrivals:
+    """Snapshots of a walk at its arrivals: ``snaps[j]`` (take_row) with V_o ``value[j]`` and the stone reached."""
+
+    snaps: list
+    value: np.ndarray  # (J,)
+    stone: np.ndarray  # (J,) the stone arrived on (target - 1 after the arrival)
+    fell_after: np.ndarray  # (J,) bool: the walk fell later in that episode
+
+
+def collect_arrivals(model, env: HumanoidStonesVecEnv, steps: int = 1000) -> Arrivals:
+    """One deterministic episode per row (from ``env``'s next reset), a snapshot at every arrival on a stone."""
+    obs = env.reset()
+    n = env.num_envs
+    alive = np.ones(n, bool)
+    snaps, vals, stones, rows = [], [], [], []
+    fell = np.zeros(n, bool)
+    for _ in range(steps):
+        before = env.task.target.copy()
+        obs, _, done, infos = env.step(mean_action(model, obs))
+        for i in np.flatnonzero(done & alive):
+            alive[i] = False
+            fell[i] = not infos[i]["TimeLimit.truncated"]
+        arrived = np.flatnonzero(alive & (env.task.target != before))
+        if len(arrived):
+            v = values(model, obs[arrived])
+            for j, i in enumerate(arrived):
+                snaps.append(take_row(env, int(i)))
+                vals.append(float(v[j]))
+                stones.append(int(env.task.target[i] - 1))
+                rows.append(int(i))
+        if not alive.any():
+            break
+    return Arrivals(snaps, np.array(vals), np.array(stones), fell[np.array(rows, int)] if rows else np.zeros(0, bool))
+
+
+class StandVecEnv(VecEnv):
+    """Episodes from snapshots; the task's reward less WALK_TERMS; done at a fall or after ``horizon`` steps."""
+
+    def __init__(self, inner: HumanoidStonesVecEnv, snaps: list, horizon: int, seed: int = 0):
+        if not snaps:
+            raise ValueError("StandVecEnv needs at least one snapshot")
+        if horizon < 1:
+            raise ValueError("horizon must be >= 1")
+        self.inner, self.snaps, self.horizon = inner, snaps, int(horizon)
+        self.rng = np.random.default_rng(seed)
+        self.steps = np.zeros(inner.num_envs, np.int64)
+        self._actions = None
+        super().__init__(inner.num_envs, inner.observation_space, inner.action_space)
+
+    def _start(self, rows: np.ndarray) -> np.ndarray:
+        for i in rows:
+            put_row(self.inner, int(i), self.snaps[self.rng.integers(len(self.snaps))])
+        self.steps[rows] = 0
+        return self.inner.task.observe(self.inner.physics, rows)
+
+    def reset(self) -> np.ndarray:
+        self.inner.reset()  # every row's physics and task exist; then each row starts from a snapshot
+        return self._start(np.arange(self.num_envs))
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = actions
+
+    def step_wait(self):
+        obs, _, dones, infos = self.inner.step(self._actions)
+        self.steps += 1
+        terms = np.array([[info["reward_terms"][t] for t in TERMS] for info in infos])
+        reward = np.delete(terms, _WALK, axis=1).sum(axis=1).astype(np.float32)
+        fell = dones & ~np.array([info.get("TimeLimit.truncated", False) for info in infos])
+        ended = dones | (self.steps >= self.horizon)
+        out = [{"fell": bool(fell[i])} for i in range(self.num_envs)]
+        for i in np.flatnonzero(ended):
+            # the inner env has already reset a row that fell: its terminal observation is in infos
+            out[i]["terminal_observation"] = infos[i]["terminal_observation"] if dones[i] else obs[i].copy()
+            out[i]["TimeLimit.truncated"] = not fell[i]
+        rows = np.flatnonzero(ended)
+        if len(rows):
+            obs[rows] = self._start(rows)
+        return obs, reward, ended, out
+
+    def close(self) -> None:
+        self.inner.close()
+
+    def get_attr(self, attr_name, indices=None):
+        return [getattr(self, attr_name)] * len(self._idx(indices))
+
+    def set_attr(self, attr_name, value, indices=None):
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name, *args, indices=None, **kwargs):
+        return [getattr(self, method_name)(*args, **kwargs) for _ in self._idx(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        return [False] * len(self._idx(indices))
+
+    def seed(self, seed=None):
+        self.rng = np.random.default_rng(seed)
+        return [seed] * self.num_envs
+
+    def _idx(self, indices):
+        if indices is None:
+            return range(self.num_envs)
+        return [indices] if isinstance(indices, int) else list(indices)
+
+
+def stop_walk(walker, stander, env: HumanoidStonesVecEnv, threshold: float, steps: int = 1000,
+              first_stone: int = 1) -> dict:
+    """One deterministic episode per row (from ``env``'s next reset): the walker, and from the first arrival (on
+    stone >= ``first_stone``) whose walker V_o is below ``threshold`` the stander, to the episode's end.
+
+    -> per episode: returns, lengths, fell, stones (reached), last_arrival (step), stopped_at (step, -1: never).
+    """
+    obs = env.reset()
+    n = env.num_envs
+    alive, standing = np.ones(n, bool), np.zeros(n, bool)
+    ret, length, fell = np.zeros(n), np.zeros(n, int), np.zeros(n, bool)
+    stones, last, stopped = np.zeros(n, int), np.zeros(n, int), np.full(n, -1)
+    for t in range(steps):
+        # both on every row, then chosen: a network on a subset of the rows gives other last bits (BLAS), and the
+        # walk is chaotic, so only this keeps a walk that never hands over the plain walk to the bit (tested)
+        act = mean_action(walker, obs)
+        if standing.any():
+            act = np.where(standing[:, None], mean_action(stander, obs), act)
+        before = env.task.target.copy()
+        obs, r, done, infos = env.step(act)
+        ret += r * alive
+        length += alive
+        for i in np.flatnonzero(done & alive):
+            alive[i] = False
+            fell[i] = not infos[i]["TimeLimit.truncated"]
+        arrived = np.flatnonzero(alive & (env.task.target != before))
+        stones[arrived] = env.task.target[arrived] - 1
+        last[arrived] = t + 1
+        ask = arrived[~standing[arrived] & (env.task.target[arrived] - 1 >= first_stone)]
+        if len(ask):
+            low = ask[values(walker, obs[ask]) < threshold]
+            standing[low], stopped[low] = True, t + 1
+        if not alive.any():
+            break
+    return {"returns": ret.tolist(), "lengths": length.tolist(), "fell": fell.tolist(), "stones": stones.tolist(),
+            "last_arrival": last.tolist(), "stopped_at": stopped.tolist()}

@@ -1,0 +1,98 @@
+"""The stander's environment and the walk that hands over to it (envs/humanoid_stones/stand.py): a snapshot start is
+the walk's own state, the reward is the task's without the walking terms, and a hand-over to the walker itself is the
+plain walk to the bit."""
+
+import numpy as np
+import pytest
+import torch
+from stable_baselines3 import PPO
+
+from chunkrl.envs.humanoid_stones.probe import put_row
+from chunkrl.envs.humanoid_stones.stand import WALK_TERMS, StandVecEnv, collect_arrivals, stop_walk
+from chunkrl.envs.humanoid_stones.task import TERMS
+from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
+from chunkrl.runtime.build import policy_env_kwargs
+from chunkrl.shipped import shipped_expert_dir
+
+EXPERT = shipped_expert_dir("humanoid") / "model.zip"
+ROWS = [10000 + i for i in range(4)]
+
+
+@pytest.fixture(scope="module")
+def walker():
+    return PPO.load(EXPERT, device="cpu")
+
+
+def batch(n: int) -> HumanoidStonesVecEnv:
+    env = HumanoidStonesVecEnv(n, threads=1, curriculum_level=5, **policy_env_kwargs("humanoid", EXPERT))
+    env.seed_rows(ROWS[:n])
+    return env
+
+
+def test_arrival_snapshots_restart_the_walk_where_it_was(walker):
+    env = batch(4)
+    arr = collect_arrivals(walker, env, steps=200)
+    assert len(arr.snaps) >= 4 and arr.value.shape == arr.stone.shape == (len(arr.snaps),)
+    assert (arr.stone >= 1).all()
+    # the walk goes on from a snapshot as it went on in the collection: replay the first row's walk to its second
+    # arrival and compare the state with the snapshot taken there
+    env.seed_rows(ROWS[:4])
+    obs = env.reset()
+    seen = 0
+    for _ in range(200):
+        before = env.task.target[0]
+        with torch.no_grad():
+            a, _ = walker.predict(obs, deterministic=True)
+        obs, *_ = env.step(a)
+        if env.task.target[0] != before:
+            seen += 1
+            if seen == 2:
+                break
+    row0 = [s for s in arr.snaps if s[1]["steps"] == env.task.steps[0] and s[1]["target"] == env.task.target[0]]
+    assert row0, "the second arrival of row 0 is among the snapshots"
+    np.testing.assert_array_equal(row0[0][0]["state"], env.physics.get_row(0)["state"])
+
+
+def test_stand_env_pays_the_task_reward_without_the_walking_terms_and_ends_at_its_horizon(walker):
+    arr = collect_arrivals(walker, batch(4), steps=150)
+    walk = [TERMS.index(t) for t in WALK_TERMS]
+    # one step from a snapshot in the stand env and in a plain batch put at the same snapshot
+    stand = StandVecEnv(batch(1), arr.snaps[:1], horizon=100)
+    inner = batch(1)
+    inner.reset()
+    put_row(inner, 0, arr.snaps[0])
+    o = stand.reset()
+    np.testing.assert_array_equal(o, inner.task.observe(inner.physics))
+    with torch.no_grad():
+        a, _ = walker.predict(o, deterministic=True)
+    _, r, _, _ = stand.step(a)
+    _, r_inner, _, info = inner.step(a)
+    terms = np.array([info[0]["reward_terms"][t] for t in TERMS])
+    assert terms[walk].any(), "the walk is under way: progress is not 0"
+    assert r[0] == pytest.approx(float(np.delete(terms, walk).sum()), abs=1e-5)
+    assert r[0] == pytest.approx(float(r_inner[0] - terms[walk].sum()), abs=1e-3)
+    # every episode ends by its horizon: a fall, or a time limit (bootstrapped by PPO)
+    stand = StandVecEnv(batch(4), arr.snaps, horizon=5, seed=1)
+    obs, ended = stand.reset(), np.zeros(4, bool)
+    for _ in range(5):
+        with torch.no_grad():
+            a, _ = walker.predict(obs, deterministic=True)
+        obs, _, done, infos = stand.step(a)
+        for i in np.flatnonzero(done & ~ended):
+            assert infos[i]["TimeLimit.truncated"] == (not infos[i]["fell"])
+            assert infos[i]["terminal_observation"].shape == obs[i].shape
+        ended |= done
+    assert ended.all()
+
+
+def test_a_hand_over_to_the_walker_itself_is_the_plain_walk_and_stops_at_the_first_arrival(walker):
+    env = batch(3)
+    plain = stop_walk(walker, walker, env, float("-inf"), steps=300)
+    assert plain["stopped_at"] == [-1, -1, -1]
+    env.seed_rows(ROWS[:3])
+    same = stop_walk(walker, walker, env, float("inf"), steps=300, first_stone=2)
+    assert same["returns"] == plain["returns"] and same["stones"] == plain["stones"]
+    # with an infinite threshold every row hands over on its arrival on stone 2
+    assert all(s > 0 for s in same["stopped_at"])
+    with pytest.raises(ValueError):
+        StandVecEnv(env, [], horizon=10)
