@@ -25,7 +25,8 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 
 from chunkrl.envs.humanoid_stones.probe import expert_batch
-from chunkrl.envs.humanoid_stones.stand import StandVecEnv, collect_arrivals
+from chunkrl.envs.humanoid_stones.probe import take_row
+from chunkrl.envs.humanoid_stones.stand import StandVecEnv, collect_arrivals, values
 from chunkrl.nets import atomic_write_json
 
 
@@ -92,8 +93,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--envs", type=int, default=100)
     p.add_argument("--collect-batches", type=int, default=2)
     p.add_argument("--collect-seed", type=int, default=500000)
+    p.add_argument("--starts", choices=("arrivals", "reset"), default="arrivals",
+                   help="the walk's arrivals, or its resets (at rest on stone 0: is a stand learnable at all?)")
     p.add_argument("--quantile", type=float, default=0.4, help="start from the arrivals with V_o below this quantile")
     p.add_argument("--horizon", type=int, default=400, help="stand steps per episode (then a time limit)")
+    p.add_argument("--speed-cost", type=float, default=0.0, help="StandVecEnv.speed_cost (per m/s, per step)")
     p.add_argument("--lr", type=float, default=3e-5)
     p.add_argument("--std", type=float, default=0.06, help="the stander's action std at the start")
     p.add_argument("--target-kl", type=float, default=0.03)
@@ -112,6 +116,11 @@ def main(argv: list[str] | None = None) -> None:
     snaps, vals = [], []
     for b in range(a.collect_batches):
         env.seed_rows([a.collect_seed + b * a.envs + i for i in range(a.envs)])
+        if a.starts == "reset":  # the episode's first state: the running start at rest on stone 0
+            obs = env.reset()
+            snaps += [take_row(env, i) for i in range(a.envs)]
+            vals.append(values(walker, obs))
+            continue
         arr = collect_arrivals(walker, env)
         snaps += arr.snaps
         vals.append(arr.value)
@@ -123,7 +132,7 @@ def main(argv: list[str] | None = None) -> None:
     config = {**vars(a), "arrivals": len(snaps), "starts": len(hard), "value_cut": cut}
     atomic_write_json(out / "config.json", config)
 
-    stand_env = StandVecEnv(env, hard, a.horizon, seed=a.seed)
+    stand_env = StandVecEnv(env, hard, a.horizon, seed=a.seed, speed_cost=a.speed_cost)
     resume = (out / "model.zip").exists()
     custom = {"learning_rate": a.lr, "target_kl": a.target_kl}
     model = PPO.load(out / "model.zip" if resume else a.policy, env=stand_env, device="cpu", custom_objects=custom)

@@ -7,7 +7,7 @@ import pytest
 import torch
 from stable_baselines3 import PPO
 
-from chunkrl.envs.humanoid_stones.probe import put_row
+from chunkrl.envs.humanoid_stones.probe import put_row, take_row
 from chunkrl.envs.humanoid_stones.stand import WALK_TERMS, StandVecEnv, collect_arrivals, stop_walk
 from chunkrl.envs.humanoid_stones.task import TERMS
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
@@ -71,6 +71,13 @@ def test_stand_env_pays_the_task_reward_without_the_walking_terms_and_ends_at_it
     assert terms[walk].any(), "the walk is under way: progress is not 0"
     assert r[0] == pytest.approx(float(np.delete(terms, walk).sum()), abs=1e-5)
     assert r[0] == pytest.approx(float(r_inner[0] - terms[walk].sum()), abs=1e-3)
+    # a speed cost charges the root's horizontal speed on top, step by step
+    fast = StandVecEnv(batch(1), arr.snaps[:1], horizon=100, speed_cost=2.0)
+    fast.reset()
+    _, r_fast, _, _ = fast.step(a)
+    v = fast.inner.physics.qvel[0, :2]
+    assert np.hypot(*v) > 0.3, "the walk is under way"
+    assert r_fast[0] == pytest.approx(float(r[0] - 2.0 * np.hypot(*v)), abs=1e-4)
     # every episode ends by its horizon: a fall, or a time limit (bootstrapped by PPO)
     stand = StandVecEnv(batch(4), arr.snaps, horizon=5, seed=1)
     obs, ended = stand.reset(), np.zeros(4, bool)
@@ -96,3 +103,5 @@ def test_a_hand_over_to_the_walker_itself_is_the_plain_walk_and_stops_at_the_fir
     assert all(s > 0 for s in same["stopped_at"])
     with pytest.raises(ValueError):
         StandVecEnv(env, [], horizon=10)
+    with pytest.raises(ValueError):
+        StandVecEnv(env, [take_row(env, 0)], horizon=10, speed_cost=-1.0)

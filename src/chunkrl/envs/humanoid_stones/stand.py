@@ -5,7 +5,7 @@ Why: session 51's lookahead guard, with the simulator as a perfect model 150 ste
 +0.9 a step net of effort) while the stones reached hardly moved (13.5 -> 13.3). Session 50 found the walker's critic
 foresees its failed climbs at the arrival before them (AUC 0.956). So: stop where the critic expects a fall. The
 walker cannot stop by itself (told that the stone it stands on is the target and the next, 20 of 20 level-5 episodes
-fell within 84-140 steps; ``/tmp`` probe, session 53), so a *stander* is fine-tuned from it with PPO:
+fell, 84-127 steps later; ``scripts/stand_probe.py``), so a *stander* is fine-tuned from it with PPO:
 
 - :func:`collect_arrivals`: snapshots (``probe.take_row``) of a deterministic walk at every arrival on a stone, with
   the walker's V_o there;
@@ -83,14 +83,18 @@ def collect_arrivals(model, env: HumanoidStonesVecEnv, steps: int = 1000) -> Arr
 
 
 class StandVecEnv(VecEnv):
-    """Episodes from snapshots; the task's reward less WALK_TERMS; done at a fall or after ``horizon`` steps."""
+    """Episodes from snapshots; the task's reward less WALK_TERMS (and ``speed_cost`` x the root's horizontal speed);
+    done at a fall or after ``horizon`` steps."""
 
-    def __init__(self, inner: HumanoidStonesVecEnv, snaps: list, horizon: int, seed: int = 0):
+    def __init__(self, inner: HumanoidStonesVecEnv, snaps: list, horizon: int, seed: int = 0, speed_cost: float = 0.0):
         if not snaps:
             raise ValueError("StandVecEnv needs at least one snapshot")
-        if horizon < 1:
-            raise ValueError("horizon must be >= 1")
+        if horizon < 1 or speed_cost < 0:
+            raise ValueError("horizon must be >= 1 and speed_cost >= 0")
         self.inner, self.snaps, self.horizon = inner, snaps, int(horizon)
+        self.speed_cost = float(speed_cost)
+        """Per step, this times the root's horizontal speed (m/s) is subtracted: a reward for stopping now, not only
+        for not falling later (with 0, 2.9M steps of PPO left a stander that walked on as the walker had)."""
         self.rng = np.random.default_rng(seed)
         self.steps = np.zeros(inner.num_envs, np.int64)
         self._actions = None
@@ -113,7 +117,13 @@ class StandVecEnv(VecEnv):
         obs, _, dones, infos = self.inner.step(self._actions)
         self.steps += 1
         terms = np.array([[info["reward_terms"][t] for t in TERMS] for info in infos])
-        reward = np.delete(terms, _WALK, axis=1).sum(axis=1).astype(np.float32)
+        reward = np.delete(terms, _WALK, axis=1).sum(axis=1)
+        if self.speed_cost:
+            # after a fall the row has been reset: its speed is the new episode's (0 at a reset); the fall's own step
+            # is charged its tall penalty
+            v = self.inner.physics.qvel[:, :2]
+            reward -= self.speed_cost * np.hypot(v[:, 0], v[:, 1]) * ~dones
+        reward = reward.astype(np.float32)
         fell = dones & ~np.array([info.get("TimeLimit.truncated", False) for info in infos])
         ended = dones | (self.steps >= self.horizon)
         out = [{"fell": bool(fell[i])} for i in range(self.num_envs)]
