@@ -1,5 +1,5 @@
 """Can the walker stop if told to? From its arrival on stone ``--at``, its observation says that stone is the target
-and the next (every later stone moved onto it); the row is followed to its fall or the time limit (session 53).
+and the next (every later stone moved onto it); the row is followed to its fall or the time limit (session 52).
 
     python scripts/stand_probe.py --out results/humanoid/stand/told-to-stop-level5-seed10000.json
 """

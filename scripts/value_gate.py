@@ -4,7 +4,7 @@ A deterministic walk (``--episodes`` rows at ``--level``, layouts of seeds ``--s
 arrival on a stone. Per horizon k: the share of arrivals followed by a fall within k steps and the AUC of -V_o for it.
 Per threshold: in how many episodes a first arrival with V_o below it occurs, how many of those the plain walk then
 lost, how many falls have no such arrival before them, the stone and the lead (steps from that arrival to the fall).
-Written to ``--out`` (JSON). Session 53, for ``scripts/stand_eval.py``'s thresholds.
+Written to ``--out`` (JSON). Session 52, for ``scripts/stand_eval.py``'s thresholds.
 
     python scripts/value_gate.py --out results/humanoid/stand/value-gate-seed600000.json
 """

@@ -1,4 +1,4 @@
-"""Stopping on a stone: a stander trained from the walk's hard arrivals, and a walk that hands over to it (session 53).
+"""Stopping on a stone: a stander trained from the walk's hard arrivals, and a walk that hands over to it (session 52).
 
 Why: session 51's lookahead guard, with the simulator as a perfect model 150 steps ahead, stopped the level-5 falls
 (0.95 -> 0.10 over 20 episodes) only by standing still, and the task's return pays for a stand (the tall bonus, about
@@ -16,6 +16,12 @@ fell, 84-127 steps later; ``scripts/stand_probe.py``), so a *stander* is fine-tu
 - :func:`stop_walk`: the walker, and on the first arrival whose V_o falls below ``threshold`` the stander for the
   rest of the episode. The hand-over is sticky, so this is a runtime of two experts, not an obs -> action
   :class:`~chunkrl.experts.expert.Expert`.
+
+Result (docs/humanoid-log.md, session 52): the alarm works (``scripts/value_gate.py``: a stop below V_o 150 would come
+before 159 of 176 level-5 falls, 61 steps ahead), the stop does not: five PPO runs of 1.6-3.8M steps (with and
+without ``speed_cost``, lr 3e-5 and 1e-5, std 0.06 and 0.15, from the hard arrivals or from rest) left the training
+falls flat or worse, and handed over to in the walk the standers walked on (fall 0.85-0.95 over 20 episodes, plain
+0.95). Kept as the harness for a stander that is trained otherwise.
 """
 
 from __future__ import annotations
