@@ -10,8 +10,7 @@ import argparse
 
 import numpy as np
 
-from chunkrl.envs.humanoid_stones.probe import expert_batch
-from chunkrl.envs.humanoid_stones.stand import mean_action
+from chunkrl.envs.humanoid_stones.probe import expert_batch, mean_action
 from chunkrl.envs.humanoid_stones.stones import N_STONES
 from chunkrl.nets import atomic_write_json
 

@@ -24,9 +24,8 @@ import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 
-from chunkrl.envs.humanoid_stones.probe import expert_batch
-from chunkrl.envs.humanoid_stones.probe import take_row
-from chunkrl.envs.humanoid_stones.stand import StandVecEnv, collect_arrivals, values
+from chunkrl.envs.humanoid_stones.probe import expert_batch, take_row, values
+from chunkrl.envs.humanoid_stones.stand import StandVecEnv, collect_arrivals
 from chunkrl.nets import atomic_write_json
 
 
@@ -127,7 +126,7 @@ def main(argv: list[str] | None = None) -> None:
     vals = np.concatenate(vals)
     cut = float(np.quantile(vals, a.quantile))
     hard = [s for s, v in zip(snaps, vals) if v < cut]
-    print(f"{len(snaps)} arrivals in {time.time() - t0:.0f} s; V_o quantile {a.quantile}: {cut:.1f}; "
+    print(f"{len(snaps)} {a.starts} in {time.time() - t0:.0f} s; V_o quantile {a.quantile}: {cut:.1f}; "
           f"{len(hard)} starts", flush=True)
     config = {**vars(a), "arrivals": len(snaps), "starts": len(hard), "value_cut": cut}
     atomic_write_json(out / "config.json", config)

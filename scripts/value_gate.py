@@ -16,8 +16,7 @@ import argparse
 import numpy as np
 from scipy.stats import rankdata
 
-from chunkrl.envs.humanoid_stones.probe import expert_batch
-from chunkrl.envs.humanoid_stones.stand import mean_action, values
+from chunkrl.envs.humanoid_stones.probe import expert_batch, mean_action, values
 from chunkrl.nets import atomic_write_json
 
 

@@ -22,9 +22,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
-from chunkrl.envs.humanoid_stones.probe import take_row
+from chunkrl.envs.humanoid_stones.probe import mean_action, take_row, values
 from chunkrl.envs.humanoid_stones.rescue import PASS_SCORE, load_snapshots
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
 
@@ -68,17 +67,6 @@ class LookaheadConfig:
             raise ValueError("init_std must be > 0 and value_weight >= 0")
 
 
-def _mean_action(model, obs: np.ndarray) -> np.ndarray:
-    with torch.no_grad():
-        mu, _ = model.predict(obs, deterministic=True)
-    return mu
-
-
-def _values(model, obs: np.ndarray) -> np.ndarray:
-    with torch.no_grad():
-        return model.policy.predict_values(torch.as_tensor(obs, dtype=torch.float32)).numpy().ravel()
-
-
 def rollout(model, env: HumanoidStonesVecEnv, snaps: list, offsets: np.ndarray, min_arrivals: int = 0
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Row r := ``snaps[r]``, then ``offsets.shape[1]`` deterministic steps with ``offsets[r, t]`` added to the mean
@@ -96,7 +84,7 @@ def rollout(model, env: HumanoidStonesVecEnv, snaps: list, offsets: np.ndarray, 
     collected, arrivals = np.zeros(n_rows), np.zeros(n_rows, int)
     last = obs[:n_rows].copy()
     for t in range(horizon):
-        action = np.clip(_mean_action(model, obs) + np.concatenate([offsets[:, t], pad]), lo, hi)
+        action = np.clip(mean_action(model, obs) + np.concatenate([offsets[:, t], pad]), lo, hi)
         target = env.task.target[:n_rows].copy()
         obs, reward, dones, infos = env.step(action)
         live = ~ended
@@ -110,7 +98,7 @@ def rollout(model, env: HumanoidStonesVecEnv, snaps: list, offsets: np.ndarray, 
         last[~ended] = obs[:n_rows][~ended]
         if ended.all():
             break
-    value = np.where(fell, 0.0, _values(model, last))
+    value = np.where(fell, 0.0, values(model, last))
     passed = ~fell & ((arrivals >= min_arrivals) | timed_out)
     return fell, passed, collected, value
 
@@ -215,7 +203,7 @@ def guarded_walk(model, env: HumanoidStonesVecEnv, checker: HumanoidStonesVecEnv
         offset[has] = plan[has, pos[has]]
         pos[has] += 1
         target = env.task.target.copy()
-        obs, reward, dones, infos = env.step(np.clip(_mean_action(model, obs) + offset, env.action_space.low,
+        obs, reward, dones, infos = env.step(np.clip(mean_action(model, obs) + offset, env.action_space.low,
                                                      env.action_space.high))
         step += 1
         ret[live] += reward[live]

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 
+import numpy as np
+import torch
 from stable_baselines3 import PPO
 
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
@@ -47,3 +49,16 @@ def put_row(env: HumanoidStonesVecEnv, i: int, snap: tuple[dict, dict]) -> None:
     physics, task = snap  # set_row assigns into the batch's arrays: the row gets copies, the snapshot stays
     env.physics.set_row(i, physics)
     env.task.set_row(i, task)
+
+
+def mean_action(model: PPO, obs: np.ndarray) -> np.ndarray:
+    """The PPO policy's deterministic (mean) action for a batch of observations: (B, obs_dim) -> (B, act_dim)."""
+    with torch.no_grad():
+        mu, _ = model.predict(obs, deterministic=True)
+    return mu
+
+
+def values(model: PPO, obs: np.ndarray) -> np.ndarray:
+    """The PPO critic's V_o for a batch of observations: (B, obs_dim) -> (B,)."""
+    with torch.no_grad():
+        return model.policy.predict_values(torch.as_tensor(obs, dtype=torch.float32)).numpy().ravel()

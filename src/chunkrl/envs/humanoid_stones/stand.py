@@ -29,27 +29,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 from stable_baselines3.common.vec_env import VecEnv
 
-from chunkrl.envs.humanoid_stones.probe import put_row, take_row
+from chunkrl.envs.humanoid_stones.probe import mean_action, put_row, take_row, values
 from chunkrl.envs.humanoid_stones.task import TERMS
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
 
 WALK_TERMS = ("progress", "step_bonus", "target_bonus")
 """The reward terms that pay for walking on; the stander's reward is the task's without them."""
 _WALK = [TERMS.index(t) for t in WALK_TERMS]
-
-
-def mean_action(model, obs: np.ndarray) -> np.ndarray:
-    with torch.no_grad():
-        mu, _ = model.predict(obs, deterministic=True)
-    return mu
-
-
-def values(model, obs: np.ndarray) -> np.ndarray:
-    with torch.no_grad():
-        return model.policy.predict_values(torch.as_tensor(obs, dtype=torch.float32)).numpy().ravel()
 
 
 @dataclass
