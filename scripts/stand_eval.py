@@ -1,4 +1,4 @@
-"""The walker with and without a hand-over to the stander, on the same layouts (session 52; envs/humanoid_stones/stand.py).
+"""The walker with and without a hand-over to the stander, on the same layouts (session 52; humanoid_stones/stand.py).
 
 Row i of each batch runs episode i of ``chunkrl evaluate --seed S`` (``seed_rows``), deterministic: first the plain
 walk, then, for each ``--thresholds`` value, the walk that hands over to the stander on the first arrival whose walker

@@ -76,7 +76,8 @@ def main(argv: list[str] | None = None) -> None:
         stood = ~fell & ~passed
         per_state_any = (~fell).reshape(len(alarm), k).any(axis=1)
         res["families"][fam] = {"replays": len(snaps), "fell": float(fell.mean()), "stood": float(stood.mean()),
-                                "walked_on": float(passed.mean()), "states_with_any_survivor": float(per_state_any.mean()),
+                                "walked_on": float(passed.mean()),
+                                "states_with_any_survivor": float(per_state_any.mean()),
                                 "seconds": time.time() - t0}
         print(fam, res["families"][fam], flush=True)
     atomic_write_json(a.out, res)

@@ -1,4 +1,4 @@
-"""Fine-tune a stander from the walker with PPO, from the walk's hard arrivals (session 52; envs/humanoid_stones/stand.py).
+"""Fine-tune a stander from the walker with PPO, from the walk's hard arrivals (session 52; humanoid_stones/stand.py).
 
 The walker's deterministic level-5 walk is collected (``--collect-batches`` x ``--envs`` episodes from seed
 ``--collect-seed``, layouts no evaluation uses), every arrival kept as a snapshot with the walker's V_o; the arrivals

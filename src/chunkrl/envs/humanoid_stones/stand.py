@@ -17,13 +17,14 @@ fell, 84-127 steps later; ``scripts/stand_probe.py``), so a *stander* is fine-tu
   rest of the episode. The hand-over is sticky, so this is a runtime of two experts, not an obs -> action
   :class:`~chunkrl.experts.expert.Expert`.
 
-Result (docs/humanoid-log.md, session 52): the alarm works (``scripts/value_gate.py``: a stop below V_o 150 would come
-before 159 of 176 level-5 falls, 61 steps ahead), the stop does not: five PPO runs of 1.6-3.8M steps (with and
+Result (docs/humanoid-log.md, session 52): the alarm works (``scripts/value_gate.py``: a stop below V_o 150 would
+come before 159 of 176 level-5 falls, 61 steps ahead), the stop does not: five PPO runs of 1.6-3.8M steps (with and
 without ``speed_cost``, lr 3e-5 and 1e-5, std 0.06 and 0.15, from the hard arrivals or from rest) left the training
 falls flat or worse, and handed over to in the walk the standers walked on (fall 0.85-0.95 over 20 episodes, plain
 0.95). From the alarm states PPO's white noise (std 0.06) keeps 21 % of the replays up and the walker alone 20 %
-(``scripts/stand_noise.py``): what separates them is chaos, not a direction a policy could learn. Kept as the harness
-for a stander that is trained otherwise.
+(``scripts/stand_noise.py``): what separates them is chaos, not a direction a policy could learn; even searched
+survivals keep 45 % under 0.01 of noise (``scripts/stand_robust.py``). Kept as the harness for a stander that is
+trained otherwise.
 """
 
 from __future__ import annotations
