@@ -19,11 +19,8 @@ import time
 import numpy as np
 
 from chunkrl.envs.humanoid_stones.lookahead import rollout
-from chunkrl.envs.humanoid_stones.probe import expert_batch
-from chunkrl.envs.humanoid_stones.stand import collect_arrivals
-from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
+from chunkrl.envs.humanoid_stones.stand import add_alarm_args, alarm_states
 from chunkrl.nets import atomic_write_json
-from chunkrl.runtime.build import policy_env_kwargs
 
 
 def noise(kind: str, std: float, n: int, horizon: int, nu: int, rng: np.random.Generator, knot_every: int = 10):
@@ -39,26 +36,13 @@ def noise(kind: str, std: float, n: int, horizon: int, nu: int, rng: np.random.G
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--policy", default="src/chunkrl/shipped/humanoid/expert/model.zip")
-    p.add_argument("--level", type=int, default=5)
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--seed", type=int, default=700000)
-    p.add_argument("--threshold", type=float, default=150.0)
-    p.add_argument("--states", type=int, default=40, help="alarm states used (the first ones found)")
+    add_alarm_args(p, states=40)
     p.add_argument("--candidates", type=int, default=32, help="perturbations per state and family")
     p.add_argument("--horizon", type=int, default=150)
     p.add_argument("--families", nargs="+", default=["none", "white:0.06", "white:0.15", "knots:0.1", "knots:0.2"])
-    p.add_argument("--batch", type=int, default=128)
-    p.add_argument("--rng", type=int, default=0)
     p.add_argument("--out", required=True)
     a = p.parse_args(argv)
-    model, env = expert_batch(a.policy, a.level, a.episodes, a.seed)
-    env.seed_rows([a.seed + i for i in range(a.episodes)])
-    arr = collect_arrivals(model, env)
-    alarm = [s for s, v in zip(arr.snaps, arr.value) if v < a.threshold][:a.states]
-    replay = HumanoidStonesVecEnv(a.batch, threads=2, curriculum_level=a.level,
-                                  **policy_env_kwargs("humanoid", a.policy))
-    replay.reset()
+    model, alarm, replay = alarm_states(a)
     nu = replay.action_space.shape[0]
     rng = np.random.default_rng(a.rng)
     res = {"args": vars(a), "alarm_states": len(alarm), "families": {}}

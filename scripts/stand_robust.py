@@ -15,35 +15,19 @@ from dataclasses import asdict
 import numpy as np
 
 from chunkrl.envs.humanoid_stones.lookahead import LookaheadConfig, rollout, search
-from chunkrl.envs.humanoid_stones.probe import expert_batch
-from chunkrl.envs.humanoid_stones.stand import collect_arrivals
-from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
+from chunkrl.envs.humanoid_stones.stand import add_alarm_args, alarm_states
 from chunkrl.nets import atomic_write_json
-from chunkrl.runtime.build import policy_env_kwargs
 
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--policy", default="src/chunkrl/shipped/humanoid/expert/model.zip")
-    p.add_argument("--level", type=int, default=5)
-    p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--seed", type=int, default=700000)
-    p.add_argument("--threshold", type=float, default=150.0)
-    p.add_argument("--states", type=int, default=30)
+    add_alarm_args(p, states=30)
     p.add_argument("--tries", type=int, default=32, help="noisy replays of each found offset per noise level")
     p.add_argument("--noise", type=float, nargs="+", default=[0.0, 0.01, 0.03, 0.06])
-    p.add_argument("--batch", type=int, default=128)
-    p.add_argument("--rng", type=int, default=0)
     p.add_argument("--out", required=True)
     a = p.parse_args(argv)
     cfg = LookaheadConfig(min_arrivals=0)  # a pass: up after the horizon, standing or walking on
-    model, env = expert_batch(a.policy, a.level, a.episodes, a.seed)
-    env.seed_rows([a.seed + i for i in range(a.episodes)])
-    arr = collect_arrivals(model, env)
-    alarm = [s for s, v in zip(arr.snaps, arr.value) if v < a.threshold][:a.states]
-    batch = HumanoidStonesVecEnv(a.batch, threads=2, curriculum_level=a.level,
-                                 **policy_env_kwargs("humanoid", a.policy))
-    batch.reset()
+    model, alarm, batch = alarm_states(a)
     nu, h = batch.action_space.shape[0], cfg.horizon
     rng = np.random.default_rng(a.rng)
     t0 = time.time()

@@ -29,14 +29,16 @@ trained otherwise.
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import dataclass
 
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
-from chunkrl.envs.humanoid_stones.probe import mean_action, put_row, take_row, values
+from chunkrl.envs.humanoid_stones.probe import expert_batch, mean_action, put_row, take_row, values
 from chunkrl.envs.humanoid_stones.task import TERMS
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
+from chunkrl.runtime.build import policy_env_kwargs
 
 WALK_TERMS = ("progress", "step_bonus", "target_bonus")
 """The reward terms that pay for walking on; the stander's reward is the task's without them."""
@@ -77,6 +79,31 @@ def collect_arrivals(model, env: HumanoidStonesVecEnv, steps: int = 1000) -> Arr
         if not alive.any():
             break
     return Arrivals(snaps, np.array(vals), np.array(stones), fell[np.array(rows, int)] if rows else np.zeros(0, bool))
+
+
+def add_alarm_args(p: argparse.ArgumentParser, states: int) -> None:
+    """The options of a script that replays from the alarm states (``scripts/stand_noise.py``, ``stand_robust.py``)."""
+    p.add_argument("--policy", default="src/chunkrl/shipped/humanoid/expert/model.zip", help="the walker (SB3 .zip)")
+    p.add_argument("--level", type=int, default=5)
+    p.add_argument("--episodes", type=int, default=100, help="walk episodes searched for alarm states")
+    p.add_argument("--seed", type=int, default=700000, help="their layouts: evaluate's for seed + i")
+    p.add_argument("--threshold", type=float, default=150.0, help="an alarm: an arrival with walker V_o below this")
+    p.add_argument("--states", type=int, default=states, help="alarm states used (the first ones found)")
+    p.add_argument("--batch", type=int, default=128, help="rows of the replay batch")
+    p.add_argument("--rng", type=int, default=0)
+
+
+def alarm_states(a: argparse.Namespace):
+    """-> (walker, the first ``a.states`` alarm snapshots of its deterministic walk, a reset replay batch of
+    ``a.batch`` rows of the same body), from :func:`add_alarm_args`'s options."""
+    walker, env = expert_batch(a.policy, a.level, a.episodes, a.seed)
+    env.seed_rows([a.seed + i for i in range(a.episodes)])
+    arr = collect_arrivals(walker, env)
+    alarm = [s for s, v in zip(arr.snaps, arr.value) if v < a.threshold][:a.states]
+    replay = HumanoidStonesVecEnv(a.batch, threads=2, curriculum_level=a.level,
+                                  **policy_env_kwargs("humanoid", a.policy))
+    replay.reset()
+    return walker, alarm, replay
 
 
 class StandVecEnv(VecEnv):
