@@ -20,18 +20,20 @@ from stable_baselines3 import PPO
 
 from chunkrl.envs.humanoid_stones.probe import expert_batch
 from chunkrl.envs.humanoid_stones.stand import stop_walk
+from chunkrl.evaluation.stats import PairedDifference, ReturnStats
 from chunkrl.nets import atomic_write_json
 
 
-def paired(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
-    d = np.asarray(y, float) - np.asarray(x, float)
-    return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan")
+def paired(before, after) -> tuple[float, float]:
+    """after - before on the same episodes: (mean, paired standard error)."""
+    d = PairedDifference.of(before, after)
+    return d.diff_mean, d.diff_stderr
 
 
 def summarise(walk: dict) -> dict:
-    r = np.array(walk["returns"])
+    r = ReturnStats.of(walk["returns"])
     stopped = np.array(walk["stopped_at"]) >= 0
-    return {"mean": float(r.mean()), "stderr": float(r.std(ddof=1) / np.sqrt(len(r))) if len(r) > 1 else None,
+    return {"mean": r.mean, "stderr": float(r.stderr),
             "fall_rate": float(np.mean(walk["fell"])), "stop_rate": float(stopped.mean()),
             "fall_rate_after_stop": float(np.mean(np.array(walk["fell"])[stopped])) if stopped.any() else None,
             "mean_stones": float(np.mean(walk["stones"])), "mean_length": float(np.mean(walk["lengths"]))}

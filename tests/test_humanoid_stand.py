@@ -4,10 +4,9 @@ plain walk to the bit."""
 
 import numpy as np
 import pytest
-import torch
 from stable_baselines3 import PPO
 
-from chunkrl.envs.humanoid_stones.probe import put_row, take_row
+from chunkrl.envs.humanoid_stones.probe import mean_action, put_row, take_row
 from chunkrl.envs.humanoid_stones.stand import WALK_TERMS, StandVecEnv, collect_arrivals, stop_walk
 from chunkrl.envs.humanoid_stones.task import TERMS
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
@@ -41,9 +40,7 @@ def test_arrival_snapshots_restart_the_walk_where_it_was(walker):
     seen = 0
     for _ in range(200):
         before = env.task.target[0]
-        with torch.no_grad():
-            a, _ = walker.predict(obs, deterministic=True)
-        obs, *_ = env.step(a)
+        obs, *_ = env.step(mean_action(walker, obs))
         if env.task.target[0] != before:
             seen += 1
             if seen == 2:
@@ -63,8 +60,7 @@ def test_stand_env_pays_the_task_reward_without_the_walking_terms_and_ends_at_it
     put_row(inner, 0, arr.snaps[0])
     o = stand.reset()
     np.testing.assert_array_equal(o, inner.task.observe(inner.physics))
-    with torch.no_grad():
-        a, _ = walker.predict(o, deterministic=True)
+    a = mean_action(walker, o)
     _, r, _, _ = stand.step(a)
     _, r_inner, _, info = inner.step(a)
     terms = np.array([info[0]["reward_terms"][t] for t in TERMS])
@@ -82,9 +78,7 @@ def test_stand_env_pays_the_task_reward_without_the_walking_terms_and_ends_at_it
     stand = StandVecEnv(batch(4), arr.snaps, horizon=5, seed=1)
     obs, ended = stand.reset(), np.zeros(4, bool)
     for _ in range(5):
-        with torch.no_grad():
-            a, _ = walker.predict(obs, deterministic=True)
-        obs, _, done, infos = stand.step(a)
+        obs, _, done, infos = stand.step(mean_action(walker, obs))
         for i in np.flatnonzero(done & ~ended):
             assert infos[i]["TimeLimit.truncated"] == (not infos[i]["fell"])
             assert infos[i]["terminal_observation"].shape == obs[i].shape

@@ -52,7 +52,6 @@ class Arrivals:
     snaps: list
     value: np.ndarray  # (J,)
     stone: np.ndarray  # (J,) the stone arrived on (target - 1 after the arrival)
-    fell_after: np.ndarray  # (J,) bool: the walk fell later in that episode
 
 
 def collect_arrivals(model, env: HumanoidStonesVecEnv, steps: int = 1000) -> Arrivals:
@@ -60,25 +59,19 @@ def collect_arrivals(model, env: HumanoidStonesVecEnv, steps: int = 1000) -> Arr
     obs = env.reset()
     n = env.num_envs
     alive = np.ones(n, bool)
-    snaps, vals, stones, rows = [], [], [], []
-    fell = np.zeros(n, bool)
+    snaps, vals, stones = [], [], []
     for _ in range(steps):
         before = env.task.target.copy()
-        obs, _, done, infos = env.step(mean_action(model, obs))
-        for i in np.flatnonzero(done & alive):
-            alive[i] = False
-            fell[i] = not infos[i]["TimeLimit.truncated"]
+        obs, _, done, _ = env.step(mean_action(model, obs))
+        alive &= ~done
         arrived = np.flatnonzero(alive & (env.task.target != before))
         if len(arrived):
-            v = values(model, obs[arrived])
-            for j, i in enumerate(arrived):
-                snaps.append(take_row(env, int(i)))
-                vals.append(float(v[j]))
-                stones.append(int(env.task.target[i] - 1))
-                rows.append(int(i))
+            snaps += [take_row(env, int(i)) for i in arrived]
+            vals += values(model, obs[arrived]).tolist()
+            stones += (env.task.target[arrived] - 1).tolist()
         if not alive.any():
             break
-    return Arrivals(snaps, np.array(vals), np.array(stones), fell[np.array(rows, int)] if rows else np.zeros(0, bool))
+    return Arrivals(snaps, np.array(vals), np.array(stones, int))
 
 
 def add_alarm_args(p: argparse.ArgumentParser, states: int) -> None:
