@@ -6,7 +6,8 @@ V_o is below ``--threshold`` (``scripts/value_gate.py``: most falls follow such 
 ``--candidates`` random perturbations per noise family are replayed (``lookahead.rollout``): white noise, each step
 independent (what PPO's Gaussian policy explores), and offsets piecewise linear in time with a knot every 10 steps
 (what session 51's guard searched). Reported per family: the share that fell, stood (up, no new stone) and walked on.
-Written to ``--out`` (JSON).
+Written to ``--out`` (JSON). ``--actor`` replays another network from the same alarm states instead of the walker
+(session 53: a stander's deterministic stand, family "none", and how well it holds under noise).
 
     python scripts/stand_noise.py --out results/humanoid/stand/noise-level5.json
 """
@@ -17,6 +18,7 @@ import argparse
 import time
 
 import numpy as np
+from stable_baselines3 import PPO
 
 from chunkrl.envs.humanoid_stones.lookahead import rollout
 from chunkrl.envs.humanoid_stones.stand import add_alarm_args, alarm_states
@@ -40,9 +42,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--candidates", type=int, default=32, help="perturbations per state and family")
     p.add_argument("--horizon", type=int, default=150)
     p.add_argument("--families", nargs="+", default=["none", "white:0.06", "white:0.15", "knots:0.1", "knots:0.2"])
+    p.add_argument("--actor", default=None, help="the network replayed (SB3 .zip; default: the walker)")
     p.add_argument("--out", required=True)
     a = p.parse_args(argv)
     model, alarm, replay = alarm_states(a)
+    if a.actor is not None:
+        model = PPO.load(a.actor, device="cpu")
     nu = replay.action_space.shape[0]
     rng = np.random.default_rng(a.rng)
     res = {"args": vars(a), "alarm_states": len(alarm), "families": {}}

@@ -4,7 +4,10 @@ The walker's deterministic level-5 walk is collected (``--collect-batches`` x ``
 ``--collect-seed``, layouts no evaluation uses), every arrival kept as a snapshot with the walker's V_o; the arrivals
 with V_o below the ``--quantile`` quantile start the stander's episodes (``StandVecEnv``: the task's reward without
 progress, step and target bonus; a fall or ``--horizon`` steps ends one). The first ``--critic-warmup`` updates fit
-the critic alone (the walker's V_o values its walk, not a stand). Checkpoints (``model.zip``, atomic) and a log
+the critic alone (the walker's V_o values its walk, not a stand). ``--init fresh`` (session 53) starts instead from new
+weights of the walker's architecture (ALLSTEPS's actor and critic, 5 x 256) with ALLSTEPS's PPO settings: five
+fine-tuning runs from the walker's weights walked on, so the stand is learned as a skill of its own; ``--starts both``
+mixes the rests on stone 0 into the hard arrivals (a stand from rest first, then from the walk). Checkpoints (``model.zip``, atomic) and a log
 (``log.jsonl``) go to ``--out`` every update; started again with the same ``--out``, it resumes from ``model.zip``.
 
     python scripts/stand_train.py --out training/humanoid-stander --timesteps 4000000
@@ -25,16 +28,18 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 
 from chunkrl.envs.humanoid_stones.probe import expert_batch, take_row, values
-from chunkrl.envs.humanoid_stones.stand import StandVecEnv, collect_arrivals
+from chunkrl.envs.humanoid_stones.stand import ScaleReward, StandVecEnv, collect_arrivals
+from chunkrl.experts.allsteps_policy import AllstepsPolicy
 from chunkrl.nets import atomic_write_json
 
 
 class Log(BaseCallback):
     """Per update: the finished episodes' falls and lengths, PPO's statistics; an atomic checkpoint."""
 
-    def __init__(self, out: Path, warmup: int, actor_params: list, t0: float):
+    def __init__(self, out: Path, warmup: int, actor_params: list, t0: float, reward_scale: float = 1.0):
         super().__init__()
         self.out, self.warmup, self.actor_params, self.t0 = out, warmup, actor_params, t0
+        self.reward_scale = reward_scale
         self.ep_len, self.ep_fell, self.ep_ret = [], [], []
         self._len = self._ret = None
         self.updates = 0
@@ -55,7 +60,7 @@ class Log(BaseCallback):
     def _on_step(self) -> bool:
         r, dones, infos = self.locals["rewards"], self.locals["dones"], self.locals["infos"]
         self._len += 1
-        self._ret += r
+        self._ret += r / self.reward_scale  # the task's own units
         for i in np.flatnonzero(dones):
             self.ep_len.append(int(self._len[i]))
             self.ep_fell.append(bool(infos[i]["fell"]))
@@ -92,8 +97,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--envs", type=int, default=100)
     p.add_argument("--collect-batches", type=int, default=2)
     p.add_argument("--collect-seed", type=int, default=500000)
-    p.add_argument("--starts", choices=("arrivals", "reset"), default="arrivals",
-                   help="the walk's arrivals, or its resets (at rest on stone 0: is a stand learnable at all?)")
+    p.add_argument("--starts", choices=("arrivals", "reset", "both"), default="arrivals",
+                   help="the walk's arrivals, its resets (at rest on stone 0: is a stand learnable at all?), or both")
+    p.add_argument("--init", choices=("walker", "fresh"), default="walker",
+                   help="fine-tune the walker's weights, or new weights with ALLSTEPS's PPO settings")
+    p.add_argument("--reward-scale", type=float, default=1.0, help="PPO sees the reward times this")
     p.add_argument("--quantile", type=float, default=0.4, help="start from the arrivals with V_o below this quantile")
     p.add_argument("--horizon", type=int, default=400, help="stand steps per episode (then a time limit)")
     p.add_argument("--speed-cost", type=float, default=0.0, help="StandVecEnv.speed_cost (per m/s, per step)")
@@ -106,35 +114,52 @@ def main(argv: list[str] | None = None) -> None:
     a = p.parse_args(argv)
     if not 0.0 < a.quantile <= 1.0:
         p.error("--quantile must be in (0, 1]")
+    if not a.reward_scale > 0:
+        p.error("--reward-scale must be > 0")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
 
     walker, env = expert_batch(a.policy, a.level, a.envs, a.collect_seed)
     t0 = time.time()
-    snaps, vals = [], []
+    snaps, vals, rests = [], [], []
     for b in range(a.collect_batches):
         env.seed_rows([a.collect_seed + b * a.envs + i for i in range(a.envs)])
-        if a.starts == "reset":  # the episode's first state: the running start at rest on stone 0
+        if a.starts in ("reset", "both"):  # the episode's first state: the running start at rest on stone 0
             obs = env.reset()
-            snaps += [take_row(env, i) for i in range(a.envs)]
-            vals.append(values(walker, obs))
-            continue
+            rests += [take_row(env, i) for i in range(a.envs)]
+            if a.starts == "reset":
+                snaps += rests[-a.envs:]
+                vals.append(values(walker, obs))
+                continue
         arr = collect_arrivals(walker, env)
         snaps += arr.snaps
         vals.append(arr.value)
     vals = np.concatenate(vals)
     cut = float(np.quantile(vals, a.quantile))
     hard = [s for s, v in zip(snaps, vals) if v < cut]
+    if a.starts == "both":
+        hard += rests
     print(f"{len(snaps)} {a.starts} in {time.time() - t0:.0f} s; V_o quantile {a.quantile}: {cut:.1f}; "
-          f"{len(hard)} starts", flush=True)
-    config = {**vars(a), "arrivals": len(snaps), "starts": len(hard), "value_cut": cut}
+          f"{len(hard)} starts ({len(rests)} at rest)", flush=True)
+    config = {**vars(a), "arrivals": len(snaps), "starts": len(hard), "rests": len(rests), "value_cut": cut}
     atomic_write_json(out / "config.json", config)
 
     stand_env = StandVecEnv(env, hard, a.horizon, seed=a.seed, speed_cost=a.speed_cost)
+    if a.reward_scale != 1.0:
+        stand_env = ScaleReward(stand_env, a.reward_scale)
     resume = (out / "model.zip").exists()
     custom = {"learning_rate": a.lr, "target_kl": a.target_kl}
-    model = PPO.load(out / "model.zip" if resume else a.policy, env=stand_env, device="cpu", custom_objects=custom)
+    if resume or a.init == "walker":
+        model = PPO.load(out / "model.zip" if resume else a.policy, env=stand_env, device="cpu",
+                         custom_objects=custom)
+    else:  # ALLSTEPS's PPO (allsteps.md), with the walker's discount: the stand is judged by the walk's critic
+        arch = [256] * 5
+        model = PPO(AllstepsPolicy, stand_env, n_steps=400, batch_size=1024, n_epochs=10, gamma=walker.gamma,
+                    gae_lambda=0.95, learning_rate=a.lr, clip_range=0.2, target_kl=a.target_kl, vf_coef=1.0,
+                    max_grad_norm=2.0, seed=a.seed, device="cpu", verbose=0,
+                    policy_kwargs=dict(net_arch=dict(pi=arch, vf=arch), activation_fn=torch.nn.ReLU,
+                                       log_std_init=math.log(a.std), optimizer_kwargs=dict(eps=1e-5)))
     if not resume:
         with torch.no_grad():
             model.policy.log_std.fill_(math.log(a.std))
@@ -145,7 +170,7 @@ def main(argv: list[str] | None = None) -> None:
     if remaining <= 0:
         print(f"already at {model.num_timesteps} steps")
         return
-    model.learn(remaining, callback=Log(out, a.critic_warmup, actor, t0), reset_num_timesteps=False)
+    model.learn(remaining, callback=Log(out, a.critic_warmup, actor, t0, a.reward_scale), reset_num_timesteps=False)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ import pytest
 from stable_baselines3 import PPO
 
 from chunkrl.envs.humanoid_stones.probe import mean_action, put_row, take_row
-from chunkrl.envs.humanoid_stones.stand import WALK_TERMS, StandVecEnv, collect_arrivals, stop_walk
+from chunkrl.envs.humanoid_stones.stand import WALK_TERMS, ScaleReward, StandVecEnv, collect_arrivals, stop_walk
 from chunkrl.envs.humanoid_stones.task import TERMS
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
 from chunkrl.runtime.build import policy_env_kwargs
@@ -84,6 +84,19 @@ def test_stand_env_pays_the_task_reward_without_the_walking_terms_and_ends_at_it
             assert infos[i]["terminal_observation"].shape == obs[i].shape
         ended |= done
     assert ended.all()
+    # a scaled stand env (session 53's fresh stander) is the same env with every reward times the scale
+    plain, scaled = (StandVecEnv(batch(2), arr.snaps, horizon=3, seed=7) for _ in range(2))
+    scaled = ScaleReward(scaled, 0.1)
+    o_plain, o_scaled = plain.reset(), scaled.reset()
+    for _ in range(4):  # past the horizon: a restart from the same drawn snapshot in both
+        np.testing.assert_array_equal(o_plain, o_scaled)
+        a = mean_action(walker, o_plain)
+        o_plain, r_plain, d_plain, _ = plain.step(a)
+        o_scaled, r_scaled, d_scaled, _ = scaled.step(a)
+        np.testing.assert_allclose(r_scaled, 0.1 * r_plain, rtol=1e-6)
+        np.testing.assert_array_equal(d_plain, d_scaled)
+    with pytest.raises(ValueError):
+        ScaleReward(plain, 0.0)
 
 
 def test_a_hand_over_to_the_walker_itself_is_the_plain_walk_and_stops_at_the_first_arrival(walker):

@@ -15,7 +15,8 @@ fell, 84-127 steps later; ``scripts/stand_probe.py``), so a *stander* is fine-tu
   limit, bootstrapped);
 - :func:`stop_walk`: the walker, and on the first arrival whose V_o falls below ``threshold`` the stander for the
   rest of the episode. The hand-over is sticky, so this is a runtime of two experts, not an obs -> action
-  :class:`~chunkrl.experts.expert.Expert`.
+  :class:`~chunkrl.experts.expert.Expert`;
+- :class:`ScaleReward`: PPO's rewards scaled by a constant, for a stander trained from new weights (session 53).
 
 Result (docs/humanoid-log.md, session 52): the alarm works (``scripts/value_gate.py``: a stop below V_o 150 would
 come before 159 of 176 level-5 falls, 61 steps ahead), the stop does not: five PPO runs of 1.6-3.8M steps (with and
@@ -33,7 +34,7 @@ import argparse
 from dataclasses import dataclass
 
 import numpy as np
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from chunkrl.envs.humanoid_stones.probe import expert_batch, mean_action, put_row, take_row, values
 from chunkrl.envs.humanoid_stones.task import TERMS
@@ -176,6 +177,25 @@ class StandVecEnv(VecEnv):
         if indices is None:
             return range(self.num_envs)
         return [indices] if isinstance(indices, int) else list(indices)
+
+
+class ScaleReward(VecEnvWrapper):
+    """Rewards x ``scale`` for PPO. Why: from new weights the critic starts at 0 against stand returns of up to
+    ~2 / (1 - gamma) = 400, which the walker's run met with reward normalisation; a fixed scale does that job and
+    keeps a resumed run the same (no running statistics to save). The log divides it out again."""
+
+    def __init__(self, venv, scale: float):
+        if not scale > 0:
+            raise ValueError(f"ScaleReward needs scale > 0, got {scale}")
+        super().__init__(venv)
+        self.scale = float(scale)
+
+    def reset(self):
+        return self.venv.reset()
+
+    def step_wait(self):
+        obs, reward, done, info = self.venv.step_wait()
+        return obs, reward * np.float32(self.scale), done, info
 
 
 def stop_walk(walker, stander, env: HumanoidStonesVecEnv, threshold: float, steps: int = 1000,
