@@ -28,7 +28,8 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 
 from chunkrl.envs.humanoid_stones.probe import expert_batch, take_row, values
-from chunkrl.envs.humanoid_stones.stand import ScaleReward, StandVecEnv, collect_arrivals
+from chunkrl.envs.humanoid_stones.stand import WALK_TERMS, ScaleReward, StandVecEnv, collect_arrivals
+from chunkrl.envs.humanoid_stones.task import TERMS
 from chunkrl.experts.allsteps_policy import AllstepsPolicy
 from chunkrl.nets import atomic_write_json
 
@@ -105,12 +106,16 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--quantile", type=float, default=0.4, help="start from the arrivals with V_o below this quantile")
     p.add_argument("--horizon", type=int, default=400, help="stand steps per episode (then a time limit)")
     p.add_argument("--speed-cost", type=float, default=0.0, help="StandVecEnv.speed_cost (per m/s, per step)")
+    p.add_argument("--dropped", nargs="+", default=list(WALK_TERMS), choices=TERMS,
+                   help="the task's reward terms the stander is not paid (StandVecEnv.dropped)")
     p.add_argument("--lr", type=float, default=3e-5)
     p.add_argument("--std", type=float, default=0.06, help="the stander's action std at the start")
     p.add_argument("--target-kl", type=float, default=0.03)
     p.add_argument("--critic-warmup", type=int, default=3, help="first updates with the actor frozen")
     p.add_argument("--timesteps", type=int, default=4_000_000, help="total, counting earlier sessions'")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads (2 for --init fresh: its full 10-epoch updates bound the run on one)")
     a = p.parse_args(argv)
     if not 0.0 < a.quantile <= 1.0:
         p.error("--quantile must be in (0, 1]")
@@ -118,7 +123,7 @@ def main(argv: list[str] | None = None) -> None:
         p.error("--reward-scale must be > 0")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(1)
+    torch.set_num_threads(a.threads)
 
     walker, env = expert_batch(a.policy, a.level, a.envs, a.collect_seed)
     t0 = time.time()
@@ -145,7 +150,8 @@ def main(argv: list[str] | None = None) -> None:
     config = {**vars(a), "arrivals": len(snaps), "starts": len(hard), "rests": len(rests), "value_cut": cut}
     atomic_write_json(out / "config.json", config)
 
-    stand_env = StandVecEnv(env, hard, a.horizon, seed=a.seed, speed_cost=a.speed_cost)
+    stand_env = StandVecEnv(env, hard, a.horizon, seed=a.seed, speed_cost=a.speed_cost,
+                            dropped=tuple(a.dropped))
     if a.reward_scale != 1.0:
         stand_env = ScaleReward(stand_env, a.reward_scale)
     resume = (out / "model.zip").exists()

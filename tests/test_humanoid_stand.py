@@ -67,6 +67,12 @@ def test_stand_env_pays_the_task_reward_without_the_walking_terms_and_ends_at_it
     assert terms[walk].any(), "the walk is under way: progress is not 0"
     assert r[0] == pytest.approx(float(np.delete(terms, walk).sum()), abs=1e-5)
     assert r[0] == pytest.approx(float(r_inner[0] - terms[walk].sum()), abs=1e-3)
+    # other dropped terms leave the rest: without the tall bonus (never 0) the reward is that much lower
+    untall = StandVecEnv(batch(1), arr.snaps[:1], horizon=100, dropped=(*WALK_TERMS, "tall"))
+    untall.reset()
+    _, r_untall, _, _ = untall.step(a)
+    assert terms[TERMS.index("tall")] == 2.0
+    assert r_untall[0] == pytest.approx(float(r[0] - 2.0), abs=1e-5)
     # a speed cost charges the root's horizontal speed on top, step by step
     fast = StandVecEnv(batch(1), arr.snaps[:1], horizon=100, speed_cost=2.0)
     fast.reset()
@@ -112,3 +118,5 @@ def test_a_hand_over_to_the_walker_itself_is_the_plain_walk_and_stops_at_the_fir
         StandVecEnv(env, [], horizon=10)
     with pytest.raises(ValueError):
         StandVecEnv(env, [take_row(env, 0)], horizon=10, speed_cost=-1.0)
+    with pytest.raises(ValueError, match="cannot drop"):
+        StandVecEnv(env, [take_row(env, 0)], horizon=10, dropped=("progress", "postur"))

@@ -43,7 +43,6 @@ from chunkrl.runtime.build import policy_env_kwargs
 
 WALK_TERMS = ("progress", "step_bonus", "target_bonus")
 """The reward terms that pay for walking on; the stander's reward is the task's without them."""
-_WALK = [TERMS.index(t) for t in WALK_TERMS]
 
 
 @dataclass
@@ -101,15 +100,25 @@ def alarm_states(a: argparse.Namespace):
 
 
 class StandVecEnv(VecEnv):
-    """Episodes from snapshots; the task's reward less WALK_TERMS (and ``speed_cost`` x the root's horizontal speed);
-    done at a fall or after ``horizon`` steps."""
+    """Episodes from snapshots; the task's reward less the ``dropped`` terms (WALK_TERMS by default) and less
+    ``speed_cost`` x the root's horizontal speed; done at a fall or after ``horizon`` steps."""
 
-    def __init__(self, inner: HumanoidStonesVecEnv, snaps: list, horizon: int, seed: int = 0, speed_cost: float = 0.0):
+    def __init__(self, inner: HumanoidStonesVecEnv, snaps: list, horizon: int, seed: int = 0, speed_cost: float = 0.0,
+                 dropped: tuple[str, ...] = WALK_TERMS):
         if not snaps:
             raise ValueError("StandVecEnv needs at least one snapshot")
         if horizon < 1 or speed_cost < 0:
             raise ValueError("horizon must be >= 1 and speed_cost >= 0")
+        unknown = sorted(set(dropped) - set(TERMS))
+        if unknown:
+            raise ValueError(f"StandVecEnv cannot drop {unknown}: the task's terms are {TERMS}")
         self.inner, self.snaps, self.horizon = inner, snaps, int(horizon)
+        self.dropped = tuple(dropped)
+        """Why a choice (session 53): from new weights nearly every early episode falls, and while a humanoid falls
+        the posture term charges it up to ~|pitch| + |roll| a step, more than the tall bonus pays, so PPO first
+        learned to fall sooner (mean length 33 -> 28 steps in 12 updates); dropping posture as well leaves staying up
+        paid on every step."""
+        self._drop = [TERMS.index(t) for t in self.dropped]
         self.speed_cost = float(speed_cost)
         """Per step, this times the root's horizontal speed (m/s) is subtracted: a reward for stopping now, not only
         for not falling later (with 0, 2.9M steps of PPO left a stander that walked on as the walker had)."""
@@ -135,7 +144,7 @@ class StandVecEnv(VecEnv):
         obs, _, dones, infos = self.inner.step(self._actions)
         self.steps += 1
         terms = np.array([[info["reward_terms"][t] for t in TERMS] for info in infos])
-        reward = np.delete(terms, _WALK, axis=1).sum(axis=1)
+        reward = np.delete(terms, self._drop, axis=1).sum(axis=1)
         if self.speed_cost:
             # after a fall the row has been reset: its speed is the new episode's (0 at a reset); the fall's own step
             # is charged its tall penalty
