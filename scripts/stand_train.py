@@ -37,10 +37,11 @@ from chunkrl.nets import atomic_write_json
 class Log(BaseCallback):
     """Per update: the finished episodes' falls and lengths, PPO's statistics; an atomic checkpoint."""
 
-    def __init__(self, out: Path, warmup: int, actor_params: list, t0: float, reward_scale: float = 1.0):
+    def __init__(self, out: Path, warmup: int, actor_params: list, t0: float, reward_scale: float = 1.0,
+                 keep_every: int = 0):
         super().__init__()
         self.out, self.warmup, self.actor_params, self.t0 = out, warmup, actor_params, t0
-        self.reward_scale = reward_scale
+        self.reward_scale, self.keep_every = reward_scale, keep_every
         self.ep_len, self.ep_fell, self.ep_ret = [], [], []
         self._len = self._ret = None
         self.updates = 0
@@ -85,6 +86,12 @@ class Log(BaseCallback):
         tmp = self.out / "model.tmp.zip"
         self.model.save(tmp)
         os.replace(tmp, self.out / "model.zip")
+        if self.keep_every and (done + 1) % self.keep_every == 0:
+            # session 53: a run from new weights at lr 3e-4 collapsed in one update (approx. KL 0.116) after its best,
+            # and only the latest checkpoint had been kept
+            tmp = self.out / "model.tmp.zip"
+            self.model.save(tmp)
+            os.replace(tmp, self.out / f"model-{self.model.num_timesteps}.zip")
         print(json.dumps({k: row[k] for k in ("update", "timesteps", "episodes", "fall_rate", "mean_length",
                                               "mean_return")}), flush=True)
         self.ep_len, self.ep_fell, self.ep_ret = [], [], []
@@ -114,6 +121,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--critic-warmup", type=int, default=3, help="first updates with the actor frozen")
     p.add_argument("--timesteps", type=int, default=4_000_000, help="total, counting earlier sessions'")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--keep-every", type=int, default=0, help="also keep model-<steps>.zip every this many updates")
     p.add_argument("--threads", type=int, default=1,
                    help="torch threads (2 for --init fresh: its full 10-epoch updates bound the run on one)")
     a = p.parse_args(argv)
@@ -176,7 +184,8 @@ def main(argv: list[str] | None = None) -> None:
     if remaining <= 0:
         print(f"already at {model.num_timesteps} steps")
         return
-    model.learn(remaining, callback=Log(out, a.critic_warmup, actor, t0, a.reward_scale), reset_num_timesteps=False)
+    log = Log(out, a.critic_warmup, actor, t0, a.reward_scale, a.keep_every)
+    model.learn(remaining, callback=log, reset_num_timesteps=False)
 
 
 if __name__ == "__main__":
