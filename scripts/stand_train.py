@@ -107,6 +107,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--collect-seed", type=int, default=500000)
     p.add_argument("--starts", choices=("arrivals", "reset", "both"), default="arrivals",
                    help="the walk's arrivals, its resets (at rest on stone 0: is a stand learnable at all?), or both")
+    p.add_argument("--rest-share", type=float, default=0.0,
+                   help="with --starts both: about this share of the starts at rest (the rests repeated)")
+    p.add_argument("--speed-scale", type=float, nargs=2, default=[1.0, 1.0], metavar=("LOW", "HIGH"),
+                   help="each start's velocities times U(LOW, HIGH) (StandVecEnv.speed_scale)")
     p.add_argument("--init", choices=("walker", "fresh"), default="walker",
                    help="fine-tune the walker's weights, or new weights with ALLSTEPS's PPO settings")
     p.add_argument("--reward-scale", type=float, default=1.0, help="PPO sees the reward times this")
@@ -127,6 +131,8 @@ def main(argv: list[str] | None = None) -> None:
     a = p.parse_args(argv)
     if not 0.0 < a.quantile <= 1.0:
         p.error("--quantile must be in (0, 1]")
+    if not 0.0 <= a.rest_share < 1.0:
+        p.error("--rest-share must be in [0, 1)")
     if not a.reward_scale > 0:
         p.error("--reward-scale must be > 0")
     out = Path(a.out)
@@ -151,15 +157,15 @@ def main(argv: list[str] | None = None) -> None:
     vals = np.concatenate(vals)
     cut = float(np.quantile(vals, a.quantile))
     hard = [s for s, v in zip(snaps, vals) if v < cut]
-    if a.starts == "both":
-        hard += rests
+    if a.starts == "both":  # the rests repeated to make up --rest-share of the starts (at least once)
+        hard += rests * max(1, round(a.rest_share / (1 - a.rest_share) * len(hard) / len(rests)))
     print(f"{len(snaps)} {a.starts} in {time.time() - t0:.0f} s; V_o quantile {a.quantile}: {cut:.1f}; "
           f"{len(hard)} starts ({len(rests)} at rest)", flush=True)
     config = {**vars(a), "arrivals": len(snaps), "starts": len(hard), "rests": len(rests), "value_cut": cut}
     atomic_write_json(out / "config.json", config)
 
     stand_env = StandVecEnv(env, hard, a.horizon, seed=a.seed, speed_cost=a.speed_cost,
-                            dropped=tuple(a.dropped))
+                            dropped=tuple(a.dropped), speed_scale=tuple(a.speed_scale))
     if a.reward_scale != 1.0:
         stand_env = ScaleReward(stand_env, a.reward_scale)
     resume = (out / "model.zip").exists()

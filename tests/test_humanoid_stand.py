@@ -103,6 +103,20 @@ def test_stand_env_pays_the_task_reward_without_the_walking_terms_and_ends_at_it
         np.testing.assert_array_equal(d_plain, d_scaled)
     with pytest.raises(ValueError):
         ScaleReward(plain, 0.0)
+    # a speed curriculum starts from a snapshot's pose with its velocities scaled by one factor in the range
+    snap_qvel = arr.snaps[0][0]["state"][plain.inner.physics._qvel]
+    assert np.abs(snap_qvel).max() > 0.3, "the walk is under way"
+    still = StandVecEnv(batch(1), arr.snaps[:1], horizon=3, speed_scale=(0.0, 0.0))
+    still.reset()
+    np.testing.assert_array_equal(still.inner.physics.qvel[0], 0.0)
+    np.testing.assert_array_equal(still.inner.physics.qpos[0], arr.snaps[0][0]["state"][1:1 + still.inner.physics.nq])
+    half = StandVecEnv(batch(1), arr.snaps[:1], horizon=3, speed_scale=(0.2, 0.6))
+    half.reset()
+    k = half.inner.physics.qvel[0] / np.where(snap_qvel == 0, np.nan, snap_qvel)
+    k = k[np.isfinite(k)]
+    assert 0.2 <= k[0] <= 0.6 and np.allclose(k, k[0])
+    with pytest.raises(ValueError, match="speed_scale"):
+        StandVecEnv(batch(1), arr.snaps[:1], horizon=3, speed_scale=(0.5, 0.2))
 
 
 def test_a_hand_over_to_the_walker_itself_is_the_plain_walk_and_stops_at_the_first_arrival(walker):

@@ -104,7 +104,7 @@ class StandVecEnv(VecEnv):
     ``speed_cost`` x the root's horizontal speed; done at a fall or after ``horizon`` steps."""
 
     def __init__(self, inner: HumanoidStonesVecEnv, snaps: list, horizon: int, seed: int = 0, speed_cost: float = 0.0,
-                 dropped: tuple[str, ...] = WALK_TERMS):
+                 dropped: tuple[str, ...] = WALK_TERMS, speed_scale: tuple[float, float] = (1.0, 1.0)):
         if not snaps:
             raise ValueError("StandVecEnv needs at least one snapshot")
         if horizon < 1 or speed_cost < 0:
@@ -119,6 +119,14 @@ class StandVecEnv(VecEnv):
         learned to fall sooner (mean length 33 -> 28 steps in 12 updates); dropping posture as well leaves staying up
         paid on every step."""
         self._drop = [TERMS.index(t) for t in self.dropped]
+        lo, hi = speed_scale
+        if not 0.0 <= lo <= hi:
+            raise ValueError(f"speed_scale needs 0 <= low <= high, got {speed_scale}")
+        self.speed_scale = (float(lo), float(hi))
+        """Each start's velocities (every dof) times U(low, high): a curriculum from a snapshot's pose at rest to its
+        full speed (session 53: from new weights the stander learned to stand from rest, 0.08 falls in 400 steps, but
+        not to stop from the walk's arrivals at ~1.3 m/s). (1, 1), the default, leaves the snapshot as it was; below
+        1 the first observation's sensor values are the snapshot's (one step stale)."""
         self.speed_cost = float(speed_cost)
         """Per step, this times the root's horizontal speed (m/s) is subtracted: a reward for stopping now, not only
         for not falling later (with 0, 2.9M steps of PPO left a stander that walked on as the walker had)."""
@@ -130,6 +138,8 @@ class StandVecEnv(VecEnv):
     def _start(self, rows: np.ndarray) -> np.ndarray:
         for i in rows:
             put_row(self.inner, int(i), self.snaps[self.rng.integers(len(self.snaps))])
+            if self.speed_scale != (1.0, 1.0):
+                self.inner.physics.qvel[i] *= self.rng.uniform(*self.speed_scale)
         self.steps[rows] = 0
         return self.inner.task.observe(self.inner.physics, rows)
 
