@@ -11,7 +11,7 @@ import argparse
 import numpy as np
 
 from chunkrl.envs.humanoid_stones.probe import expert_batch, mean_action
-from chunkrl.envs.humanoid_stones.stones import N_STONES
+from chunkrl.envs.humanoid_stones.stand import told_observation
 from chunkrl.nets import atomic_write_json
 
 
@@ -37,13 +37,8 @@ def main(argv: list[str] | None = None) -> None:
             frozen[i], start[i] = a.at, env.physics.sensordata[i, 0:2]
         told_steps += alive & (frozen >= 0)
         rows = np.flatnonzero(alive & (frozen >= 0))
-        if len(rows):
-            top, tilt = task.top[rows].copy(), task.tilt[rows].copy()
-            for i in rows:  # every stone after the one it stands on, moved onto it, for the observation only
-                task.top[i, a.at + 1:N_STONES] = task.top[i, a.at]
-                task.tilt[i, a.at + 1:N_STONES] = task.tilt[i, a.at]
-            obs[rows] = task.observe(env.physics, rows)
-            task.top[rows], task.tilt[rows] = top, tilt
+        if len(rows):  # every stone after the one it stands on, moved onto it, for the observation only
+            obs[rows] = told_observation(env, rows, np.full(len(rows), a.at))
             drift[rows] = np.hypot(*(env.physics.sensordata[rows, 0:2] - start[rows]).T)
         if not alive.any():
             break

@@ -5,7 +5,9 @@ state (the running start at rest on stone 0), and the arrivals of the walker's d
 the ``--count`` with the lowest walker V_o ("hard": where the critic expects a fall) and the ``--count`` around the
 median V_o ("median"). From each start every network in ``--actors`` (SB3 .zip, or ``walker``) runs ``--horizons``
 steps (``lookahead.rollout``, no offsets). Per network, kind and horizon: the share that fell, that stayed up and
-arrived on a new stone (walked on), and that stayed up without one (stood). Written to ``--out`` (JSON).
+arrived on a new stone (walked on), and that stayed up without one (stood). ``--speeds`` other than 1 replay the
+arrivals again with every velocity of the snapshot scaled ("hard@0": the walk's pose at rest). Written to ``--out``
+(JSON).
 
     python scripts/stand_starts.py --actors walker training/humanoid-stander-fresh-walk/model.zip \\
         --out results/humanoid/stand/starts-level5-seed800000.json
@@ -25,6 +27,16 @@ from chunkrl.envs.humanoid_stones.stand import collect_arrivals
 from chunkrl.nets import atomic_write_json
 
 
+def scaled(snap: tuple[dict, dict], qvel: slice, k: float) -> tuple[dict, dict]:
+    """A copy of a take_row snapshot with every velocity times ``k`` (the snapshot itself where ``k`` is 1)."""
+    if k == 1.0:
+        return snap
+    physics, task = snap
+    state = physics["state"].copy()
+    state[qvel] *= k
+    return {**physics, "state": state}, task
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--policy", default="src/chunkrl/shipped/humanoid/expert/model.zip", help="the walker (SB3 .zip)")
@@ -34,6 +46,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=800000)
     p.add_argument("--count", type=int, default=100, help="hard and median arrivals each")
     p.add_argument("--horizons", type=int, nargs="+", default=[150, 400])
+    p.add_argument("--speeds", type=float, nargs="+", default=[1.0], help="arrival velocity scales replayed")
     p.add_argument("--out", required=True)
     a = p.parse_args(argv)
     if a.count > a.episodes:
@@ -47,8 +60,11 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"only {len(arr.snaps)} arrivals for 2 x {a.count}: give more --episodes")
     order = np.argsort(arr.value)
     mid = len(order) // 2 - a.count // 2
-    kinds["hard"] = [arr.snaps[j] for j in order[:a.count]]
-    kinds["median"] = [arr.snaps[j] for j in order[mid:mid + a.count]]
+    qvel = env.physics._qvel
+    for k in a.speeds:
+        tag = "" if k == 1.0 else f"@{k:g}"
+        for kind, idx in (("hard", order[:a.count]), ("median", order[mid:mid + a.count])):
+            kinds[kind + tag] = [scaled(arr.snaps[j], qvel, k) for j in idx]
     res = {"args": vars(a), "arrivals": len(arr.snaps),
            "value_hard_max": float(arr.value[order[a.count - 1]]),
            "value_median": [float(arr.value[order[mid]]), float(arr.value[order[mid + a.count - 1]])], "actors": {}}

@@ -7,8 +7,13 @@ progress, step and target bonus; a fall or ``--horizon`` steps ends one). The fi
 the critic alone (the walker's V_o values its walk, not a stand). ``--init fresh`` (session 53) starts instead from new
 weights of the walker's architecture (ALLSTEPS's actor and critic, 5 x 256) with ALLSTEPS's PPO settings: five
 fine-tuning runs from the walker's weights walked on, so the stand is learned as a skill of its own; ``--starts both``
-mixes the rests on stone 0 into the hard arrivals (a stand from rest first, then from the walk). Checkpoints (``model.zip``, atomic) and a log
+mixes the rests on stone 0 (``--rest-share``) into the arrivals, and ``--speed-scale`` slows each start down (a
+curriculum). Checkpoints (``model.zip``, atomic; ``--keep-every`` keeps ``model-<steps>.zip`` too) and a log
 (``log.jsonl``) go to ``--out`` every update; started again with the same ``--out``, it resumes from ``model.zip``.
+
+Session 53's stages (``training/humanoid-stander-fresh*/FORK.md``): from new weights the stander learned to stand from
+rest (fresh-rest2) but not to stop from the walk's arrivals, not even with their velocities scaled down (fresh-walk,
+fresh-slow).
 
     python scripts/stand_train.py --out training/humanoid-stander --timesteps 4000000
 """
@@ -111,6 +116,8 @@ def main(argv: list[str] | None = None) -> None:
                    help="with --starts both: about this share of the starts at rest (the rests repeated)")
     p.add_argument("--speed-scale", type=float, nargs=2, default=[1.0, 1.0], metavar=("LOW", "HIGH"),
                    help="each start's velocities times U(LOW, HIGH) (StandVecEnv.speed_scale)")
+    p.add_argument("--told", action="store_true",
+                   help="the stone stood on at the start is observed as the layout's last (StandVecEnv.told)")
     p.add_argument("--init", choices=("walker", "fresh"), default="walker",
                    help="fine-tune the walker's weights, or new weights with ALLSTEPS's PPO settings")
     p.add_argument("--reward-scale", type=float, default=1.0, help="PPO sees the reward times this")
@@ -165,7 +172,7 @@ def main(argv: list[str] | None = None) -> None:
     atomic_write_json(out / "config.json", config)
 
     stand_env = StandVecEnv(env, hard, a.horizon, seed=a.seed, speed_cost=a.speed_cost,
-                            dropped=tuple(a.dropped), speed_scale=tuple(a.speed_scale))
+                            dropped=tuple(a.dropped), speed_scale=tuple(a.speed_scale), told=a.told)
     if a.reward_scale != 1.0:
         stand_env = ScaleReward(stand_env, a.reward_scale)
     resume = (out / "model.zip").exists()

@@ -7,7 +7,8 @@ import pytest
 from stable_baselines3 import PPO
 
 from chunkrl.envs.humanoid_stones.probe import mean_action, put_row, take_row
-from chunkrl.envs.humanoid_stones.stand import WALK_TERMS, ScaleReward, StandVecEnv, collect_arrivals, stop_walk
+from chunkrl.envs.humanoid_stones.stand import (WALK_TERMS, ScaleReward, StandVecEnv, collect_arrivals, stop_walk,
+                                                told_observation)
 from chunkrl.envs.humanoid_stones.task import TERMS
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
 from chunkrl.runtime.build import policy_env_kwargs
@@ -117,6 +118,26 @@ def test_stand_env_pays_the_task_reward_without_the_walking_terms_and_ends_at_it
     assert 0.2 <= k[0] <= 0.6 and np.allclose(k, k[0])
     with pytest.raises(ValueError, match="speed_scale"):
         StandVecEnv(batch(1), arr.snaps[:1], horizon=3, speed_scale=(0.5, 0.2))
+
+
+def test_a_told_stander_sees_the_stone_it_stands_on_as_the_last(walker):
+    arr = collect_arrivals(walker, batch(4), steps=150)
+    stand = StandVecEnv(batch(2), arr.snaps[:1], horizon=50, told=True)
+    obs = stand.reset()
+    task = stand.inner.task
+    top = task.top.copy()
+    plain = task.observe(stand.inner.physics)
+    # 65 values: the robot (50), the target, the next stone, the stone behind the target (5 each); told, the target
+    # and the next are the stone stood on, which is the stone behind the target in the plain view
+    np.testing.assert_array_equal(plain[:, :50], obs[:, :50])
+    for o in obs:
+        np.testing.assert_allclose(o[50:55], o[60:65], atol=1e-6)
+        np.testing.assert_allclose(o[55:60], o[60:65], atol=1e-6)
+    assert np.abs(plain[:, 50:55] - obs[:, 50:55]).max() > 0.1, "the plain target is another stone"
+    np.testing.assert_array_equal(task.top, top)  # the observation only: the layout is left as it was
+    o, *_ = stand.step(mean_action(walker, obs))
+    rows = np.arange(2)
+    np.testing.assert_array_equal(o, told_observation(stand.inner, rows, stand.stand_stone[rows]))
 
 
 def test_a_hand_over_to_the_walker_itself_is_the_plain_walk_and_stops_at_the_first_arrival(walker):

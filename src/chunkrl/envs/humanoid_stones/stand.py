@@ -74,6 +74,21 @@ def collect_arrivals(model, env: HumanoidStonesVecEnv, steps: int = 1000) -> Arr
     return Arrivals(snaps, np.array(vals), np.array(stones, int))
 
 
+def told_observation(env: HumanoidStonesVecEnv, rows: np.ndarray, stones: np.ndarray) -> np.ndarray:
+    """(len(rows), obs_dim) observations of ``rows`` as if stone ``stones[j]`` were the last of row ``rows[j]``'s
+    layout: every later stone moved onto it, for the observation only (the physics and the task are left as they
+    were). The walk's own view of an end (the task repeats its last stone as target and next)."""
+    task = env.task
+    top, tilt = task.top[rows].copy(), task.tilt[rows].copy()
+    try:
+        for i, k in zip(rows, stones):
+            task.top[i, k + 1:] = task.top[i, k]
+            task.tilt[i, k + 1:] = task.tilt[i, k]
+        return task.observe(env.physics, rows)
+    finally:
+        task.top[rows], task.tilt[rows] = top, tilt
+
+
 def add_alarm_args(p: argparse.ArgumentParser, states: int) -> None:
     """The options of a script that replays from the alarm states (``scripts/stand_noise.py``, ``stand_robust.py``)."""
     p.add_argument("--policy", default="src/chunkrl/shipped/humanoid/expert/model.zip", help="the walker (SB3 .zip)")
@@ -104,7 +119,8 @@ class StandVecEnv(VecEnv):
     ``speed_cost`` x the root's horizontal speed; done at a fall or after ``horizon`` steps."""
 
     def __init__(self, inner: HumanoidStonesVecEnv, snaps: list, horizon: int, seed: int = 0, speed_cost: float = 0.0,
-                 dropped: tuple[str, ...] = WALK_TERMS, speed_scale: tuple[float, float] = (1.0, 1.0)):
+                 dropped: tuple[str, ...] = WALK_TERMS, speed_scale: tuple[float, float] = (1.0, 1.0),
+                 told: bool = False):
         if not snaps:
             raise ValueError("StandVecEnv needs at least one snapshot")
         if horizon < 1 or speed_cost < 0:
@@ -130,6 +146,11 @@ class StandVecEnv(VecEnv):
         self.speed_cost = float(speed_cost)
         """Per step, this times the root's horizontal speed (m/s) is subtracted: a reward for stopping now, not only
         for not falling later (with 0, 2.9M steps of PPO left a stander that walked on as the walker had)."""
+        self.told = bool(told)
+        """Observe the stone stood on at the start as the layout's last (:func:`told_observation`; session 53): the
+        stand is asked for in the observation, as the walk's end would ask for it, where session 52's standers saw
+        the next stones and walked on to them."""
+        self.stand_stone = np.zeros(inner.num_envs, np.int64)
         self.rng = np.random.default_rng(seed)
         self.steps = np.zeros(inner.num_envs, np.int64)
         self._actions = None
@@ -141,6 +162,12 @@ class StandVecEnv(VecEnv):
             if self.speed_scale != (1.0, 1.0):
                 self.inner.physics.qvel[i] *= self.rng.uniform(*self.speed_scale)
         self.steps[rows] = 0
+        self.stand_stone[rows] = np.maximum(self.inner.task.target[rows] - 1, 0)
+        return self._observe(rows)
+
+    def _observe(self, rows: np.ndarray) -> np.ndarray:
+        if self.told:
+            return told_observation(self.inner, rows, self.stand_stone[rows])
         return self.inner.task.observe(self.inner.physics, rows)
 
     def reset(self) -> np.ndarray:
@@ -153,6 +180,10 @@ class StandVecEnv(VecEnv):
     def step_wait(self):
         obs, _, dones, infos = self.inner.step(self._actions)
         self.steps += 1
+        if self.told:  # the rows that go on; a row that fell is restarted below
+            live = np.flatnonzero(~dones)
+            if len(live):
+                obs[live] = self._observe(live)
         terms = np.array([[info["reward_terms"][t] for t in TERMS] for info in infos])
         reward = np.delete(terms, self._drop, axis=1).sum(axis=1)
         if self.speed_cost:
@@ -218,9 +249,12 @@ class ScaleReward(VecEnvWrapper):
 
 
 def stop_walk(walker, stander, env: HumanoidStonesVecEnv, threshold: float, steps: int = 1000,
-              first_stone: int = 1) -> dict:
+              first_stone: int = 1, told: bool = False) -> dict:
     """One deterministic episode per row (from ``env``'s next reset): the walker, and from the first arrival (on
     stone >= ``first_stone``) whose walker V_o is below ``threshold`` the stander, to the episode's end.
+
+    ``told``: the stander observes the stone of the hand-over as the layout's last (:func:`told_observation`), as
+    a stander trained in ``StandVecEnv(told=True)`` did.
 
     -> per episode: returns, lengths, fell, stones (reached), last_arrival (step), stopped_at (step, -1: never).
     """
@@ -229,12 +263,18 @@ def stop_walk(walker, stander, env: HumanoidStonesVecEnv, threshold: float, step
     alive, standing = np.ones(n, bool), np.zeros(n, bool)
     ret, length, fell = np.zeros(n), np.zeros(n, int), np.zeros(n, bool)
     stones, last, stopped = np.zeros(n, int), np.zeros(n, int), np.full(n, -1)
+    stop_stone = np.zeros(n, int)
     for t in range(steps):
         # both on every row, then chosen: a network on a subset of the rows gives other last bits (BLAS), and the
         # walk is chaotic, so only this keeps a walk that never hands over the plain walk to the bit (tested)
         act = mean_action(walker, obs)
         if standing.any():
-            act = np.where(standing[:, None], mean_action(stander, obs), act)
+            seen = obs
+            if told:
+                seen = obs.copy()
+                rows = np.flatnonzero(standing)
+                seen[rows] = told_observation(env, rows, stop_stone[rows])
+            act = np.where(standing[:, None], mean_action(stander, seen), act)
         before = env.task.target.copy()
         obs, r, done, infos = env.step(act)
         ret += r * alive
@@ -249,6 +289,7 @@ def stop_walk(walker, stander, env: HumanoidStonesVecEnv, threshold: float, step
         if len(ask):
             low = ask[values(walker, obs[ask]) < threshold]
             standing[low], stopped[low] = True, t + 1
+            stop_stone[low] = env.task.target[low] - 1
         if not alive.any():
             break
     return {"returns": ret.tolist(), "lengths": length.tolist(), "fell": fell.tolist(), "stones": stones.tolist(),
