@@ -26,6 +26,12 @@ falls flat or worse, and handed over to in the walk the standers walked on (fall
 (``scripts/stand_noise.py``): what separates them is chaos, not a direction a policy could learn; even searched
 survivals keep 45 % under 0.01 of noise (``scripts/stand_robust.py``). Kept as the harness for a stander that is
 trained otherwise.
+
+Session 53 (docs/humanoid-log.md): a stander from new weights (``stand_train.py --init fresh``) learned to stand from
+rest (5 of 100 level-5 rests fell in 400 steps) but not to stop from the walk's arrivals, even with their velocities
+set to zero (0.97-0.99 fell; ``scripts/stand_starts.py``). The arrival pose is a split stance across two stones, and a
+stop needs a step onto the same stone. A fine-tune of the walker that is told the stone is its last
+(:func:`told_observation`) did not learn it either.
 """
 
 from __future__ import annotations
