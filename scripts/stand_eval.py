@@ -46,6 +46,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--thresholds", type=float, nargs="+", required=True, help="walker V_o below which to stop")
     p.add_argument("--first-stone", type=int, default=1, help="no stop before arriving on this stone")
     p.add_argument("--told", action="store_true", help="the stander sees the stop's stone as the last (stop_walk)")
+    p.add_argument("--told-ahead", type=int, default=0, help="with --told: the last stone this many further on")
     p.add_argument("--level", type=int, default=5)
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=10000, help="episode i has evaluate's layout for seed + i")
@@ -58,7 +59,8 @@ def main(argv: list[str] | None = None) -> None:
     t0 = time.time()
     for thr in [float("-inf"), *a.thresholds]:
         env.seed_rows(rows)
-        walk = stop_walk(walker, stander, env, thr, first_stone=a.first_stone, told=a.told)
+        walk = stop_walk(walker, stander, env, thr, first_stone=a.first_stone, told=a.told,
+                         told_ahead=a.told_ahead)
         s = summarise(walk)
         key = "plain" if thr == float("-inf") else f"{thr:g}"
         if key != "plain":

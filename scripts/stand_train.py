@@ -118,6 +118,8 @@ def main(argv: list[str] | None = None) -> None:
                    help="each start's velocities times U(LOW, HIGH) (StandVecEnv.speed_scale)")
     p.add_argument("--told", action="store_true",
                    help="the stone stood on at the start is observed as the layout's last (StandVecEnv.told)")
+    p.add_argument("--told-ahead", type=int, default=0,
+                   help="with --told: the stone this many after the one stood on is observed as the last")
     p.add_argument("--init", choices=("walker", "fresh"), default="walker",
                    help="fine-tune the walker's weights, or new weights with ALLSTEPS's PPO settings")
     p.add_argument("--reward-scale", type=float, default=1.0, help="PPO sees the reward times this")
@@ -172,7 +174,8 @@ def main(argv: list[str] | None = None) -> None:
     atomic_write_json(out / "config.json", config)
 
     stand_env = StandVecEnv(env, hard, a.horizon, seed=a.seed, speed_cost=a.speed_cost,
-                            dropped=tuple(a.dropped), speed_scale=tuple(a.speed_scale), told=a.told)
+                            dropped=tuple(a.dropped), speed_scale=tuple(a.speed_scale), told=a.told,
+                            told_ahead=a.told_ahead)
     if a.reward_scale != 1.0:
         stand_env = ScaleReward(stand_env, a.reward_scale)
     resume = (out / "model.zip").exists()

@@ -138,6 +138,14 @@ def test_a_told_stander_sees_the_stone_it_stands_on_as_the_last(walker):
     o, *_ = stand.step(mean_action(walker, obs))
     rows = np.arange(2)
     np.testing.assert_array_equal(o, told_observation(stand.inner, rows, stand.stand_stone[rows]))
+    # told one stone ahead: the target (the next stone) is the last, so the next-stone slot repeats the target
+    ahead = StandVecEnv(batch(1), arr.snaps[:1], horizon=50, told=True, told_ahead=1)
+    o = ahead.reset()[0]
+    np.testing.assert_allclose(o[50:55], plain[0, 50:55], atol=1e-6)
+    np.testing.assert_allclose(o[55:60], o[50:55], atol=1e-6)
+    assert np.abs(plain[0, 55:60] - o[55:60]).max() > 0.1, "the plain next stone is another"
+    with pytest.raises(ValueError, match="told_ahead"):
+        StandVecEnv(batch(1), arr.snaps[:1], horizon=50, told=True, told_ahead=-1)
 
 
 def test_a_hand_over_to_the_walker_itself_is_the_plain_walk_and_stops_at_the_first_arrival(walker):

@@ -43,6 +43,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from chunkrl.envs.humanoid_stones.probe import expert_batch, mean_action, put_row, take_row, values
+from chunkrl.envs.humanoid_stones.stones import N_STONES
 from chunkrl.envs.humanoid_stones.task import TERMS
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
 from chunkrl.runtime.build import policy_env_kwargs
@@ -126,7 +127,7 @@ class StandVecEnv(VecEnv):
 
     def __init__(self, inner: HumanoidStonesVecEnv, snaps: list, horizon: int, seed: int = 0, speed_cost: float = 0.0,
                  dropped: tuple[str, ...] = WALK_TERMS, speed_scale: tuple[float, float] = (1.0, 1.0),
-                 told: bool = False):
+                 told: bool = False, told_ahead: int = 0):
         if not snaps:
             raise ValueError("StandVecEnv needs at least one snapshot")
         if horizon < 1 or speed_cost < 0:
@@ -152,7 +153,9 @@ class StandVecEnv(VecEnv):
         self.speed_cost = float(speed_cost)
         """Per step, this times the root's horizontal speed (m/s) is subtracted: a reward for stopping now, not only
         for not falling later (with 0, 2.9M steps of PPO left a stander that walked on as the walker had)."""
-        self.told = bool(told)
+        if told_ahead < 0:
+            raise ValueError(f"told_ahead must be >= 0, got {told_ahead}")
+        self.told, self.told_ahead = bool(told), int(told_ahead)
         """Observe the stone stood on at the start as the layout's last (:func:`told_observation`; session 53): the
         stand is asked for in the observation, as the walk's end would ask for it, where session 52's standers saw
         the next stones and walked on to them."""
@@ -168,7 +171,9 @@ class StandVecEnv(VecEnv):
             if self.speed_scale != (1.0, 1.0):
                 self.inner.physics.qvel[i] *= self.rng.uniform(*self.speed_scale)
         self.steps[rows] = 0
-        self.stand_stone[rows] = np.maximum(self.inner.task.target[rows] - 1, 0)
+        # the stone observed as the last: the one stood on, or ``told_ahead`` stones further (a step to plan the stop)
+        self.stand_stone[rows] = np.minimum(np.maximum(self.inner.task.target[rows] - 1, 0) + self.told_ahead,
+                                            N_STONES - 1)
         return self._observe(rows)
 
     def _observe(self, rows: np.ndarray) -> np.ndarray:
@@ -255,12 +260,12 @@ class ScaleReward(VecEnvWrapper):
 
 
 def stop_walk(walker, stander, env: HumanoidStonesVecEnv, threshold: float, steps: int = 1000,
-              first_stone: int = 1, told: bool = False) -> dict:
+              first_stone: int = 1, told: bool = False, told_ahead: int = 0) -> dict:
     """One deterministic episode per row (from ``env``'s next reset): the walker, and from the first arrival (on
     stone >= ``first_stone``) whose walker V_o is below ``threshold`` the stander, to the episode's end.
 
     ``told``: the stander observes the stone of the hand-over as the layout's last (:func:`told_observation`), as
-    a stander trained in ``StandVecEnv(told=True)`` did.
+    a stander trained in ``StandVecEnv(told=True)`` did; ``told_ahead`` stones further on, as with that env's.
 
     -> per episode: returns, lengths, fell, stones (reached), last_arrival (step), stopped_at (step, -1: never).
     """
@@ -295,7 +300,7 @@ def stop_walk(walker, stander, env: HumanoidStonesVecEnv, threshold: float, step
         if len(ask):
             low = ask[values(walker, obs[ask]) < threshold]
             standing[low], stopped[low] = True, t + 1
-            stop_stone[low] = env.task.target[low] - 1
+            stop_stone[low] = np.minimum(env.task.target[low] - 1 + told_ahead, N_STONES - 1)
         if not alive.any():
             break
     return {"returns": ret.tolist(), "lengths": length.tolist(), "fell": fell.tolist(), "stones": stones.tolist(),
