@@ -22,19 +22,9 @@ import numpy as np
 from stable_baselines3 import PPO
 
 from chunkrl.envs.humanoid_stones.lookahead import rollout
-from chunkrl.envs.humanoid_stones.probe import expert_batch, take_row
+from chunkrl.envs.humanoid_stones.probe import expert_batch, slowed, take_row
 from chunkrl.envs.humanoid_stones.stand import collect_arrivals
 from chunkrl.nets import atomic_write_json
-
-
-def scaled(snap: tuple[dict, dict], qvel: slice, k: float) -> tuple[dict, dict]:
-    """A copy of a take_row snapshot with every velocity times ``k`` (the snapshot itself where ``k`` is 1)."""
-    if k == 1.0:
-        return snap
-    physics, task = snap
-    state = physics["state"].copy()
-    state[qvel] *= k
-    return {**physics, "state": state}, task
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -60,11 +50,10 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"only {len(arr.snaps)} arrivals for 2 x {a.count}: give more --episodes")
     order = np.argsort(arr.value)
     mid = len(order) // 2 - a.count // 2
-    qvel = env.physics._qvel
     for k in a.speeds:
         tag = "" if k == 1.0 else f"@{k:g}"
         for kind, idx in (("hard", order[:a.count]), ("median", order[mid:mid + a.count])):
-            kinds[kind + tag] = [scaled(arr.snaps[j], qvel, k) for j in idx]
+            kinds[kind + tag] = [slowed(env, arr.snaps[j], k) for j in idx]
     res = {"args": vars(a), "arrivals": len(arr.snaps),
            "value_hard_max": float(arr.value[order[a.count - 1]]),
            "value_median": [float(arr.value[order[mid]]), float(arr.value[order[mid + a.count - 1]])], "actors": {}}

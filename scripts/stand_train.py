@@ -24,6 +24,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 import time
 from pathlib import Path
 
@@ -49,7 +50,6 @@ class Log(BaseCallback):
         self.reward_scale, self.keep_every = reward_scale, keep_every
         self.ep_len, self.ep_fell, self.ep_ret = [], [], []
         self._len = self._ret = None
-        self.updates = 0
 
     def _on_training_start(self) -> None:
         n = self.training_env.num_envs
@@ -94,8 +94,7 @@ class Log(BaseCallback):
         if self.keep_every and (done + 1) % self.keep_every == 0:
             # session 53: a run from new weights at lr 3e-4 collapsed in one update (approx. KL 0.116) after its best,
             # and only the latest checkpoint had been kept
-            tmp = self.out / "model.tmp.zip"
-            self.model.save(tmp)
+            shutil.copyfile(self.out / "model.zip", tmp)  # the checkpoint just written, not saved again
             os.replace(tmp, self.out / f"model-{self.model.num_timesteps}.zip")
         print(json.dumps({k: row[k] for k in ("update", "timesteps", "episodes", "fall_rate", "mean_length",
                                               "mean_return")}), flush=True)
@@ -142,6 +141,10 @@ def main(argv: list[str] | None = None) -> None:
         p.error("--quantile must be in (0, 1]")
     if not 0.0 <= a.rest_share < 1.0:
         p.error("--rest-share must be in [0, 1)")
+    if a.told_ahead and not a.told:
+        p.error("--told-ahead needs --told")
+    if a.told_ahead < 0:
+        p.error("--told-ahead must be >= 0")
     if not a.reward_scale > 0:
         p.error("--reward-scale must be > 0")
     out = Path(a.out)

@@ -51,6 +51,17 @@ def put_row(env: HumanoidStonesVecEnv, i: int, snap: tuple[dict, dict]) -> None:
     env.task.set_row(i, task)
 
 
+def slowed(env: HumanoidStonesVecEnv, snap: tuple[dict, dict], k: float) -> tuple[dict, dict]:
+    """A :func:`take_row` snapshot with every velocity times ``k`` (the snapshot itself where ``k`` is 1): the same
+    pose, slowed down (session 53's speed curriculum and replays)."""
+    if k == 1.0:
+        return snap
+    physics, task = snap
+    state = physics["state"].copy()
+    state[env.physics._qvel] *= k
+    return {**physics, "state": state}, task
+
+
 def mean_action(model: PPO, obs: np.ndarray) -> np.ndarray:
     """The PPO policy's deterministic (mean) action for a batch of observations: (B, obs_dim) -> (B, act_dim)."""
     with torch.no_grad():

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from chunkrl.envs.humanoid_stones.probe import expert_batch, mean_action, put_row, take_row, values
+from chunkrl.envs.humanoid_stones.probe import expert_batch, mean_action, put_row, slowed, take_row, values
 from chunkrl.envs.humanoid_stones.stones import N_STONES
 from chunkrl.envs.humanoid_stones.task import TERMS
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
@@ -94,6 +94,12 @@ def told_observation(env: HumanoidStonesVecEnv, rows: np.ndarray, stones: np.nda
         return task.observe(env.physics, rows)
     finally:
         task.top[rows], task.tilt[rows] = top, tilt
+
+
+def told_stone(env: HumanoidStonesVecEnv, rows: np.ndarray, ahead: int = 0) -> np.ndarray:
+    """The stone a told stander observes as the last: the one each row stands on (the target's predecessor), or
+    ``ahead`` stones further (a step to plan the stop), within the layout."""
+    return np.minimum(np.maximum(env.task.target[rows] - 1, 0) + ahead, N_STONES - 1)
 
 
 def add_alarm_args(p: argparse.ArgumentParser, states: int) -> None:
@@ -167,13 +173,12 @@ class StandVecEnv(VecEnv):
 
     def _start(self, rows: np.ndarray) -> np.ndarray:
         for i in rows:
-            put_row(self.inner, int(i), self.snaps[self.rng.integers(len(self.snaps))])
+            snap = self.snaps[self.rng.integers(len(self.snaps))]
             if self.speed_scale != (1.0, 1.0):
-                self.inner.physics.qvel[i] *= self.rng.uniform(*self.speed_scale)
+                snap = slowed(self.inner, snap, self.rng.uniform(*self.speed_scale))
+            put_row(self.inner, int(i), snap)
         self.steps[rows] = 0
-        # the stone observed as the last: the one stood on, or ``told_ahead`` stones further (a step to plan the stop)
-        self.stand_stone[rows] = np.minimum(np.maximum(self.inner.task.target[rows] - 1, 0) + self.told_ahead,
-                                            N_STONES - 1)
+        self.stand_stone[rows] = told_stone(self.inner, rows, self.told_ahead)
         return self._observe(rows)
 
     def _observe(self, rows: np.ndarray) -> np.ndarray:
@@ -300,7 +305,7 @@ def stop_walk(walker, stander, env: HumanoidStonesVecEnv, threshold: float, step
         if len(ask):
             low = ask[values(walker, obs[ask]) < threshold]
             standing[low], stopped[low] = True, t + 1
-            stop_stone[low] = np.minimum(env.task.target[low] - 1 + told_ahead, N_STONES - 1)
+            stop_stone[low] = told_stone(env, low, told_ahead)
         if not alive.any():
             break
     return {"returns": ret.tolist(), "lengths": length.tolist(), "fell": fell.tolist(), "stones": stones.tolist(),
