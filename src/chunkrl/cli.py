@@ -89,7 +89,7 @@ def cmd_train_expert(args) -> int:
                        curriculum_ceiling=args.curriculum_ceiling,
                        curriculum_threshold=args.curriculum_threshold, climb_mix=args.climb_mix,
                        climb_reach=args.climb_reach, body=args.body, landing_bonus=args.landing_bonus,
-                       tilt_level=args.tilt_level,
+                       tilt_level=args.tilt_level, end_stones=tuple(args.end_stones) if args.end_stones else None,
                        **{_rule_dest(flag): getattr(args, _rule_dest(flag)) for flag, *_ in TASK_RULES})
     e = ref["expert"]
     print(f"expert {args.task}: mean {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "
@@ -579,6 +579,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="humanoid, training only: draw the stones' tilts at curriculum level L or lower while "
                         "yaw, pitch and r keep the run's level (default 5: no cap); on --resume, recorded as "
                         "a change")
+    t.add_argument("--end-stones", type=int, nargs=2, metavar=("LOW", "HIGH"),
+                   help="humanoid, training only: each layout ends at a stone drawn uniformly from LOW..HIGH "
+                        "(inclusive; default: the task's 40 stones), so the walk learns to stop on its last stone; "
+                        "on --resume, recorded as a change")
     t.add_argument("--body", choices=["allsteps", "v1"],
                    help="humanoid: the body (default allsteps, ALLSTEPS's walker3d.xml placement; v1: the body of "
                         "runs before session 24); on --resume, recorded as a change (the weights carry over)")

@@ -205,6 +205,9 @@ class PPOExpertConfig:
     0.0195 against the fork's 0.0170 (71 and 62 of 3,647), the stone after a big climb's 0.163
     against 0.166; level 5 -47.1 +- 34.6 against the fork. So most of the fork's gain was the
     extra training, not the tilt cap (docs/humanoid-log.md)."""
+    end_stones: tuple[int, int] | None = None
+    """Humanoid, training only: each layout's last stone drawn uniformly from (low, high), inclusive
+    (task.py ``StonesTask.end_stones``, why); None: the task's own 40 stones. Evaluations never end early."""
 
     def __post_init__(self):
         if self.actor not in ("mlp", "allsteps"):
@@ -260,6 +263,12 @@ class PPOExpertConfig:
         if self.landing_bonus and self.task != "humanoid":
             raise ValueError(f"landing_bonus is a humanoid setting, not {self.task!r}'s")
         self.landing_config()  # validates the landing bonus
+        if self.end_stones is not None:
+            from chunkrl.envs.humanoid_stones.task import check_end_stones
+
+            if self.task != "humanoid":
+                raise ValueError(f"end_stones is a humanoid setting, not {self.task!r}'s")
+            check_end_stones(self.end_stones)
         if not 0.0 <= self.climb_mix < 1.0:
             raise ValueError(f"climb_mix must be in [0, 1), got {self.climb_mix}")
         if self.climb_mix and not self.curriculum:
@@ -633,7 +642,8 @@ def make_vec(cfg: PPOExpertConfig, level: int = 0):
                                                visited=cfg.visited_config(), termination=cfg.termination,
                                                body=cfg.body, step_point=cfg.step_point,
                                                speed_penalty=cfg.speed_penalty, start=cfg.start,
-                                               landing=cfg.landing_config(), tilt_level=cfg.tilt_level),
+                                               landing=cfg.landing_config(), tilt_level=cfg.tilt_level,
+                                               end_stones=cfg.end_stones),
                           info_keywords=("stones_reached",))
     from stable_baselines3.common.env_util import make_vec_env
 
@@ -793,7 +803,7 @@ RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_lev
                     "learning_rate", "lr_min", "action_std_reset", "visited_starts", "visited_min_target",
                     "visited_failed_climbs",
                     "curriculum_ceiling", "curriculum_threshold", "climb_mix", "climb_reach", "termination", "body",
-                    "step_point", "speed_penalty", "start", "landing_bonus", "tilt_level")
+                    "step_point", "speed_penalty", "start", "landing_bonus", "tilt_level", "end_stones")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 

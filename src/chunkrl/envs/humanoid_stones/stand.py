@@ -43,7 +43,6 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from chunkrl.envs.humanoid_stones.probe import expert_batch, mean_action, put_row, slowed, take_row, values
-from chunkrl.envs.humanoid_stones.stones import N_STONES
 from chunkrl.envs.humanoid_stones.task import TERMS
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
 from chunkrl.runtime.build import policy_env_kwargs
@@ -99,7 +98,7 @@ def told_observation(env: HumanoidStonesVecEnv, rows: np.ndarray, stones: np.nda
 def told_stone(env: HumanoidStonesVecEnv, rows: np.ndarray, ahead: int = 0) -> np.ndarray:
     """The stone a told stander observes as the last: the one each row stands on (the target's predecessor), or
     ``ahead`` stones further (a step to plan the stop), within the layout."""
-    return np.minimum(np.maximum(env.task.target[rows] - 1, 0) + ahead, N_STONES - 1)
+    return np.minimum(np.maximum(env.task.target[rows] - 1, 0) + ahead, env.task.last[rows])
 
 
 def add_alarm_args(p: argparse.ArgumentParser, states: int) -> None:

@@ -20,7 +20,7 @@ from numba import njit
 from chunkrl.envs.humanoid_stones.physics import (FEET, SENSOR_FEET_COM, SENSOR_FEET_POS, SENSOR_ROOT_POS,
                                                   SENSOR_ROOT_QUAT, BatchPhysics, hinge_joints, lowest_point,
                                                   sensor_contacts)
-from chunkrl.envs.humanoid_stones.stones import BEHIND, GRID, N_STONES, PARKED, make_layout, stone_poses
+from chunkrl.envs.humanoid_stones.stones import BEHIND, GRID, N_FLAT, N_STONES, PARKED, make_layout, stone_poses
 
 CONTROL_HZ = 60.0
 MAX_STEPS = 1000
@@ -150,9 +150,11 @@ def _scaled(state, i, qadr, lo, hi, j):
 
 
 @njit(cache=True)
-def _observe(rows, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, tilt, target, behind, out):
+def _observe(rows, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, tilt, target, last, behind, out):
     """The 60-value observation (allsteps.md "Observation") of each row in ``rows`` into ``out``,
-    then, if ``behind``, the 5 values of the stone behind the target (OBS_DIM_BEHIND)."""
+    then, if ``behind``, the 5 values of the stone behind the target (OBS_DIM_BEHIND). ``last[r]``:
+    row ``rows[r]``'s last stone; a target beyond it (a walk told its layout ends behind it,
+    ``StonesTask.observe(last=...)``) is observed as that last stone, as the task holds it there."""
     nh = len(qadr)
     for r in range(len(rows)):
         i = rows[r]
@@ -171,8 +173,9 @@ def _observe(rows, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, tilt,
             out[r, j] = min(max(robot[j], -5.0), 5.0)
         # the targets, then the stone behind: with a target that advances after 2 steps of contact
         # the walk no longer sees the stone it is stepping up onto (README, session 14)
+        tk = min(target[i], last[r])
         for k in range(OBS_TARGETS + (1 if behind else 0)):
-            t = min(target[i] + k, N_STONES - 1) if k < OBS_TARGETS else target[i] - 1
+            t = min(tk + k, last[r]) if k < OBS_TARGETS else tk - 1
             dx, dy, dz = (top[i, t, 0] - sens[i, _ROOT], top[i, t, 1] - sens[i, _ROOT + 1],
                           top[i, t, 2] - sens[i, _ROOT + 2])
             dist = math.hypot(dx, dy)
@@ -183,19 +186,20 @@ def _observe(rows, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, tilt,
 
 
 @njit(cache=True)
-def _reward(actions, act_dof, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, cell, target, contact_run,
+def _reward(actions, act_dof, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, cell, target, last, contact_run,
             bonus_paid, prev_dist, since_progress, steps, stall_steps, cell_reached, cell_failed,
             reward, terms, cause, truncated, allsteps_tall, step_com, speed_3d):
     """Every row's reward terms (allsteps.md "Reward and termination", TERMS order) into ``terms``
     and their sum into ``reward``; advances the targets and counts arrivals and falls per cell.
-    ``cause``: the FALL_CAUSES code of the rule that ended the row's episode, 0 if none."""
+    ``cause``: the FALL_CAUSES code of the rule that ended the row's episode, 0 if none. ``last``: each
+    row's last stone (N_STONES - 1 but for ``StonesTask.end_stones``): the target stops there."""
     nh = len(qadr)
     for i in range(len(target)):
         k = target[i]
         roll, pitch, _, height, _, _, on_target = _row_pose(sens, i, c0, n_slots, k)
         rx, ry, rz = sens[i, _ROOT], sens[i, _ROOT + 1], sens[i, _ROOT + 2]
         # progress: toward the stone after the target, (d_prev - d_now) / dt
-        nxt = min(k + 1, N_STONES - 1)
+        nxt = min(k + 1, last[i])
         dist = math.hypot(top[i, nxt, 0] - rx, top[i, nxt, 1] - ry)
         progress = (prev_dist[i] - dist) / DT
         # energy: each actuator's action times the velocity of the joint it drives (act_dof).
@@ -217,9 +221,9 @@ def _reward(actions, act_dof, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots,
             step_bonus = STEP_BONUS * math.exp(-fd / STEP_BONUS_SCALE)
             bonus_paid[i] = True
         contact_run[i] = contact_run[i] + 1 if on_target else 0
-        reached = on_target and contact_run[i] >= CONTACT_STEPS_TO_ADVANCE and k < N_STONES - 1
+        reached = on_target and contact_run[i] >= CONTACT_STEPS_TO_ADVANCE and k < last[i]
         near = math.hypot(rx - cx, ry - cy) < TARGET_BONUS_RADIUS
-        target_bonus = TARGET_BONUS if (k == N_STONES - 1 and near) else 0.0
+        target_bonus = TARGET_BONUS if (k == last[i] and near) else 0.0
         v = math.hypot(state[i, qv0], state[i, qv0 + 1])
         if speed_3d:  # SPEED_PENALTIES
             v = math.hypot(v, state[i, qv0 + 2])
@@ -249,14 +253,15 @@ def _reward(actions, act_dof, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots,
             target[i] = k + 1
             contact_run[i] = 0
             bonus_paid[i] = False
-            nxt = min(k + 2, N_STONES - 1)
+            nxt = min(k + 2, last[i])
             prev_dist[i] = math.hypot(top[i, nxt, 0] - rx, top[i, nxt, 1] - ry)
             since_progress[i] = 0
             if k >= 1 and cell[i, k - 1] >= 0:  # touching stone k passes stone k - 1 (curriculum.py)
                 cell_reached[cell[i, k - 1]] += 1
         else:
             prev_dist[i] = dist
-            since_progress[i] += 1
+            # on the last stone there is nothing left to reach: standing there is the walk's end, not a stall
+            since_progress[i] = 0 if (k == last[i] and on_target) else since_progress[i] + 1
         if stall_steps >= 0 and since_progress[i] >= stall_steps and not down:
             down, code = True, 3  # the stall time-out ends like a fall, no extra penalty
         # outcomes per cell: a fall fails both stones in flight, the one the episode was going
@@ -269,6 +274,17 @@ def _reward(actions, act_dof, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots,
                 cell_failed[cell[i, k - 1]] += 1
         cause[i] = code
         truncated[i] = not down and steps[i] >= MAX_STEPS
+
+
+def check_end_stones(end_stones) -> tuple[int, int] | None:
+    """``StonesTask.end_stones`` checked: None, or (low, high) with N_FLAT <= low <= high < N_STONES."""
+    if end_stones is None:
+        return None
+    lo, hi = (int(v) for v in end_stones)
+    if not N_FLAT <= lo <= hi <= N_STONES - 1:
+        raise ValueError(f"end_stones must be (low, high) with {N_FLAT} <= low <= high <= {N_STONES - 1}, "
+                         f"got {tuple(end_stones)}")
+    return lo, hi
 
 
 @dataclass(frozen=True)
@@ -292,7 +308,7 @@ class StonesTask:
 
     def __init__(self, model: mujoco.MjModel, n: int, level: int, stall_steps: int | None = None,
                  observe_behind: bool = False, termination: str = "allsteps", step_point: str = "com",
-                 speed_penalty: str = "3d", start: str = "running"):
+                 speed_penalty: str = "3d", start: str = "running", end_stones: tuple[int, int] | None = None):
         for name, value, allowed in (("termination", termination, TERMINATIONS), ("step_point", step_point, STEP_POINTS),
                                      ("speed_penalty", speed_penalty, SPEED_PENALTIES), ("start", start, STARTS)):
             if value not in allowed:
@@ -307,6 +323,12 @@ class StonesTask:
         """What the speed penalty measures (SPEED_PENALTIES)."""
         self.start = start
         """How a reset poses the body (STARTS)."""
+        self.end_stones = check_end_stones(end_stones)
+        """Training aid, off (None) by default: each reset draws its layout's last stone uniformly from these two,
+        inclusive, after the layout and the start pose (so a row's episode is the same up to there); the stones after
+        it are parked. Why (session 54): standing on the task's own last stone pays the tall and target bonus, so a
+        walker trained on layouts that end can learn to stop, which no stander trained from the walk's arrivals did
+        (session 53); evaluated, the walk is told where its layout ends (``observe(last=...)``)."""
         self.observe_behind = bool(observe_behind)
         self.obs_dim = OBS_DIM_BEHIND if self.observe_behind else OBS_DIM
         """60 values (the paper version) or, observing the stone behind, 65 (OBS_DIM_BEHIND)."""
@@ -353,6 +375,8 @@ class StonesTask:
         self.stone_pos = np.zeros((n, N_STONES, 3))  # box centres and quaternions of the sequence
         self.stone_quat = np.zeros((n, N_STONES, 4))
         self.target = np.ones(n, np.int64)
+        self.last = np.full(n, N_STONES - 1, np.int64)
+        """(N,) each row's last stone: the target stops there (N_STONES - 1 unless ``end_stones``)."""
         self.contact_run = np.zeros(n, np.int64)
         self.bonus_paid = np.zeros(n, bool)
         self.fall_cause = np.zeros(n, np.int8)
@@ -387,12 +411,6 @@ class StonesTask:
         layout = make_layout(int(self.level[i]), rng, cell_probs=self.cell_probs, **self.layout_options)
         self.top[i], self.tilt[i], self.stone_yaw[i], self.cell[i] = layout.top, layout.tilt, layout.yaw, layout.cell
         self.stone_pos[i], self.stone_quat[i] = stone_poses(layout)
-        # Slot j holds stone j: the window of target 1 (stones -1..n_slots-2, slot n_slots-1
-        # taking stone n_slots-1 early, as the first arrival would).
-        k = np.arange(self.n_slots)
-        j = np.minimum(k, N_STONES - 1)
-        data.mocap_pos[self.stone_mocap] = np.where((k < N_STONES)[:, None], self.stone_pos[i, j], PARKED)
-        data.mocap_quat[self.stone_mocap] = self.stone_quat[i, j]
         if self.start == "running":  # STARTS
             q = self.running_start + rng.uniform(-RUNNING_NOISE, RUNNING_NOISE, len(self.qadr))
             u = np.clip(2.0 * (q - self.lo) / (self.hi - self.lo) - 1.0, -RUNNING_CLIP, RUNNING_CLIP)
@@ -405,6 +423,14 @@ class StonesTask:
             data.qpos[self.qadr] = np.clip(q, self.lo, self.hi)
             data.qvel[:] = rng.uniform(-INIT_QVEL_NOISE, INIT_QVEL_NOISE, self.model.nv)
             data.qpos[2] += START_CLEARANCE  # start just above stone 0
+        self.last[i] = N_STONES - 1 if self.end_stones is None else rng.integers(self.end_stones[0],
+                                                                                 self.end_stones[1] + 1)
+        # Slot j holds stone j: the window of target 1 (stones -1..n_slots-2, slot n_slots-1
+        # taking stone n_slots-1 early, as the first arrival would).
+        k = np.arange(self.n_slots)
+        j = np.minimum(k, self.last[i])
+        data.mocap_pos[self.stone_mocap] = np.where((k <= self.last[i])[:, None], self.stone_pos[i, j], PARKED)
+        data.mocap_quat[self.stone_mocap] = self.stone_quat[i, j]
         mujoco.mj_forward(self.model, data)
         self.target[i], self.contact_run[i], self.bonus_paid[i], self.steps[i] = 1, 0, False, 0
         self.since_progress[i] = 0
@@ -415,8 +441,8 @@ class StonesTask:
         """For rows whose target has just advanced: (mocap index, box centre, quaternion) of the
         slot that now takes the stone at the window's front (stones.py, "Stone slots")."""
         i = self.target[rows] - BEHIND + self.n_slots - 1
-        have = i < N_STONES
-        j = np.minimum(i, N_STONES - 1)
+        have = i <= self.last[rows]
+        j = np.minimum(i, self.last[rows])
         pos = np.where(have[:, None], self.stone_pos[rows, j], PARKED)
         return self.stone_mocap[i % self.n_slots], pos, self.stone_quat[rows, j]
 
@@ -425,11 +451,23 @@ class StonesTask:
         return (physics.state, physics.sensordata, 1 + self.model.nq, self.qadr, self.vadr, self.lo, self.hi,
                 self.contacts.start, self.n_slots)
 
-    def observe(self, physics: BatchPhysics, rows: np.ndarray | None = None) -> np.ndarray:
-        """(len(rows), obs_dim) float32 observations of task rows ``rows`` (default all)."""
+    def observe(self, physics: BatchPhysics, rows: np.ndarray | None = None,
+                last: np.ndarray | None = None) -> np.ndarray:
+        """(len(rows), obs_dim) float32 observations of task rows ``rows`` (default all).
+
+        ``last`` (len(rows),): observe as if row ``rows[j]``'s layout ended at stone ``last[j]`` (default: where it
+        does, ``self.last``); a target beyond it is observed as that stone, as the task would hold it. For the
+        observation only: a walk trained on layouts that end (``end_stones``) told to stop there."""
         rows = self._rows if rows is None else np.asarray(rows, np.int64)
+        if last is None:
+            last = self.last[rows]
+        else:
+            last = np.asarray(last, np.int64)
+            if last.shape != rows.shape or np.any(last < 1) or np.any(last > self.last[rows]):
+                raise ValueError(f"last must be ({len(rows)},) stones in 1..each row's last, got {last}")
         out = np.empty((len(rows), self.obs_dim), np.float32)
-        _observe(rows, *self._kernel_args(physics), self.top, self.tilt, self.target, self.observe_behind, out)
+        _observe(rows, *self._kernel_args(physics), self.top, self.tilt, self.target, last, self.observe_behind,
+                 out)
         return out
 
     def reward(self, physics: BatchPhysics, actions: np.ndarray):
@@ -442,18 +480,18 @@ class StonesTask:
         truncated = np.empty(n, bool)
         stall = -1 if self.stall_steps is None else int(self.stall_steps)
         _reward(np.ascontiguousarray(actions, np.float64), self.act_dof, *self._kernel_args(physics), self.top,
-                self.cell, self.target, self.contact_run, self.bonus_paid, self.prev_dist, self.since_progress, self.steps,
+                self.cell, self.target, self.last, self.contact_run, self.bonus_paid, self.prev_dist, self.since_progress, self.steps,
                 stall, self.cell_reached, self.cell_failed, reward, terms, self.fall_cause, truncated,
                 self.termination == "allsteps", self.step_point == "com", self.speed_penalty == "3d")
         return reward, terms, self.fall_cause > 0, truncated
 
     # ---- snapshot of one row -----------------------------------------------------------------
-    _FIELDS = ("level", "top", "tilt", "stone_yaw", "stone_pos", "stone_quat", "cell", "target", "contact_run",
-               "bonus_paid", "steps", "prev_dist", "since_progress")
+    _FIELDS = ("level", "top", "tilt", "stone_yaw", "stone_pos", "stone_quat", "cell", "target", "last",
+               "contact_run", "bonus_paid", "steps", "prev_dist", "since_progress")
 
     def get_row(self, i: int) -> dict:
         return {k: np.copy(getattr(self, k)[i]) for k in self._FIELDS}
 
     def set_row(self, i: int, row: dict) -> None:
-        for k in self._FIELDS:
-            getattr(self, k)[i] = row[k]
+        for k in self._FIELDS:  # a row taken before session 54 has no "last": its layout ran to the end
+            getattr(self, k)[i] = row[k] if k in row or k != "last" else N_STONES - 1

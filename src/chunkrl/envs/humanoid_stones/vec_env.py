@@ -44,7 +44,8 @@ class HumanoidStonesVecEnv(VecEnv):
                  stall_steps: int | None = None, n_slots: int = N_SLOTS, observe_behind: bool = False,
                  visited: VisitedStartsConfig | None = None, termination: str = "allsteps",
                  body: str = BODY_DEFAULT, step_point: str = "com", speed_penalty: str = "3d",
-                 start: str = "running", landing: LandingBonusConfig | None = None, tilt_level: int = MAX_LEVEL):
+                 start: str = "running", landing: LandingBonusConfig | None = None, tilt_level: int = MAX_LEVEL,
+                 end_stones: tuple[int, int] | None = None):
         if num_envs < 1 or threads < 1:
             raise ValueError("num_envs and threads must be >= 1")
         self.body = body
@@ -52,7 +53,7 @@ class HumanoidStonesVecEnv(VecEnv):
         self.physics = BatchPhysics(self.model, num_envs, threads)
         self._scratch = mujoco.MjData(self.model)  # resets are built here, then loaded into a row
         self.task = StonesTask(self.model, num_envs, curriculum_level, stall_steps, observe_behind, termination,
-                               step_point, speed_penalty, start)
+                               step_point, speed_penalty, start, end_stones)
         spaces = HumanoidStonesEnv(model=self.model, observe_behind=observe_behind, body=body)
         super().__init__(num_envs, spaces.observation_space, spaces.action_space)
         self._actions = np.zeros((num_envs, self.model.nu))
