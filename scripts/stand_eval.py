@@ -46,12 +46,19 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--thresholds", type=float, nargs="+", required=True, help="walker V_o below which to stop")
     p.add_argument("--first-stone", type=int, default=1, help="no stop before arriving on this stone")
     p.add_argument("--told", action="store_true", help="the stander sees the stop's stone as the last (stop_walk)")
-    p.add_argument("--told-ahead", type=int, default=0, help="with --told: the last stone this many further on")
+    p.add_argument("--ended", action="store_true",
+                   help="the stander sees the layout end at the stop's stone (a walker trained with --end-stones)")
+    p.add_argument("--told-ahead", type=int, default=0,
+                   help="with --told or --ended: the last stone this many further on")
     p.add_argument("--level", type=int, default=5)
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=10000, help="episode i has evaluate's layout for seed + i")
     p.add_argument("--out", required=True, help="JSON file")
     a = p.parse_args(argv)
+    if a.told and a.ended:
+        p.error("--told and --ended are two views of the stop's stone: choose one")
+    if a.told_ahead and not (a.told or a.ended):
+        p.error("--told-ahead needs --told or --ended")
     walker, env = expert_batch(a.policy, a.level, a.episodes, a.seed)
     stander = PPO.load(a.stander, device="cpu")
     rows = [a.seed + i for i in range(a.episodes)]
@@ -60,7 +67,7 @@ def main(argv: list[str] | None = None) -> None:
     for thr in [float("-inf"), *a.thresholds]:
         env.seed_rows(rows)
         walk = stop_walk(walker, stander, env, thr, first_stone=a.first_stone, told=a.told,
-                         told_ahead=a.told_ahead)
+                         told_ahead=a.told_ahead, ended=a.ended)
         s = summarise(walk)
         key = "plain" if thr == float("-inf") else f"{thr:g}"
         if key != "plain":

@@ -163,3 +163,44 @@ def test_a_hand_over_to_the_walker_itself_is_the_plain_walk_and_stops_at_the_fir
         StandVecEnv(env, [take_row(env, 0)], horizon=10, speed_cost=-1.0)
     with pytest.raises(ValueError, match="cannot drop"):
         StandVecEnv(env, [take_row(env, 0)], horizon=10, dropped=("progress", "postur"))
+
+
+class Recorder:
+    """A stander that acts as ``model`` and keeps, at each call, the observations it was given and the plain ones of
+    the same state (``env.task.observe``)."""
+
+    def __init__(self, model, env):
+        self.model, self.env, self.seen = model, env, []
+
+    def predict(self, obs, deterministic=True):
+        self.seen.append((obs.copy(), self.env.task.observe(self.env.physics)))
+        return self.model.predict(obs, deterministic=deterministic)
+
+
+def test_an_ended_stander_sees_the_layout_end_at_the_stone_of_the_stop(walker):
+    # 65 values: the robot (50), the target, the next stone, the stone behind the target (5 each); after the
+    # arrival on stone k the plain view is k+1, k+2, k
+    for ahead in (0, 1):
+        env = batch(2)
+        rec = Recorder(walker, env)
+        walk = stop_walk(walker, rec, env, float("inf"), steps=120, first_stone=2, ended=True, told_ahead=ahead)
+        assert all(s > 0 for s in walk["stopped_at"]) and rec.seen
+        checked = np.zeros(2, bool)
+        for seen, plain in rec.seen:
+            # the rows just handed over (others see the plain view), whose target is still the one after the stop's
+            stood = (np.abs(seen - plain).max(axis=1) > 0) & ~checked
+            checked |= stood
+            if not stood.any():
+                continue
+            s, p = seen[stood], plain[stood]
+            np.testing.assert_array_equal(s[:, :50], p[:, :50])
+            np.testing.assert_allclose(s[:, 55:60], s[:, 50:55], atol=1e-6)  # the last stone: target and next
+            if ahead == 0:  # ends at k: the target is k (plain behind), behind k - 1 (not told_observation's k)
+                np.testing.assert_allclose(s[:, 50:55], p[:, 60:65], atol=1e-6)
+                assert np.abs(s[:, 60:65] - p[:, 60:65]).max() > 0.1
+            else:  # ends at k + 1: the plain target, behind k
+                np.testing.assert_allclose(s[:, 50:55], p[:, 50:55], atol=1e-6)
+                np.testing.assert_allclose(s[:, 60:65], p[:, 60:65], atol=1e-6)
+        assert checked.all()
+    with pytest.raises(ValueError, match="choose one"):
+        stop_walk(walker, walker, batch(1), 0.0, steps=5, told=True, ended=True)

@@ -264,15 +264,19 @@ class ScaleReward(VecEnvWrapper):
 
 
 def stop_walk(walker, stander, env: HumanoidStonesVecEnv, threshold: float, steps: int = 1000,
-              first_stone: int = 1, told: bool = False, told_ahead: int = 0) -> dict:
+              first_stone: int = 1, told: bool = False, told_ahead: int = 0, ended: bool = False) -> dict:
     """One deterministic episode per row (from ``env``'s next reset): the walker, and from the first arrival (on
     stone >= ``first_stone``) whose walker V_o is below ``threshold`` the stander, to the episode's end.
 
     ``told``: the stander observes the stone of the hand-over as the layout's last (:func:`told_observation`), as
     a stander trained in ``StandVecEnv(told=True)`` did; ``told_ahead`` stones further on, as with that env's.
+    ``ended``: the stander observes the layout as ending at that stone (``task.observe(last=)``: the view of a walk
+    trained with ``end_stones``, session 54), the target held there as the task holds a layout's last.
 
     -> per episode: returns, lengths, fell, stones (reached), last_arrival (step), stopped_at (step, -1: never).
     """
+    if told and ended:
+        raise ValueError("told and ended are two views of the stop's stone: choose one")
     obs = env.reset()
     n = env.num_envs
     alive, standing = np.ones(n, bool), np.zeros(n, bool)
@@ -285,10 +289,11 @@ def stop_walk(walker, stander, env: HumanoidStonesVecEnv, threshold: float, step
         act = mean_action(walker, obs)
         if standing.any():
             seen = obs
-            if told:
+            if told or ended:
                 seen = obs.copy()
                 rows = np.flatnonzero(standing)
-                seen[rows] = told_observation(env, rows, stop_stone[rows])
+                seen[rows] = (env.task.observe(env.physics, rows, last=stop_stone[rows]) if ended
+                              else told_observation(env, rows, stop_stone[rows]))
             act = np.where(standing[:, None], mean_action(stander, seen), act)
         before = env.task.target.copy()
         obs, r, done, infos = env.step(act)
