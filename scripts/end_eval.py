@@ -21,7 +21,7 @@ import numpy as np
 from stable_baselines3 import PPO
 
 from chunkrl.envs.humanoid_stones.probe import mean_action
-from chunkrl.envs.humanoid_stones.task import check_end_stones
+from chunkrl.envs.humanoid_stones.task import FALL_CAUSES, check_end_stones
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
 from chunkrl.evaluation.stats import PairedDifference, ReturnStats
 from chunkrl.nets import atomic_write_json
@@ -31,13 +31,15 @@ from chunkrl.runtime.build import policy_env_kwargs
 def ended_walk(model, env: HumanoidStonesVecEnv, steps: int) -> dict:
     """One deterministic episode per row from ``env``'s next reset -> per episode: returns, lengths, fell, last (the
     layout's last stone), target (at the episode's end), ended (alive at the end, the target on the last stone),
-    at_last (the step the target reached the last stone, -1: never)."""
+    at_last (the step the target reached the last stone, -1: never), cause (the rule that ended a fall, FALL_CAUSES;
+    "" for none)."""
     obs = env.reset()
     n = env.num_envs
     last = env.task.last.copy()
     alive, fell = np.ones(n, bool), np.zeros(n, bool)
     ret, length, at_last = np.zeros(n), np.zeros(n, int), np.full(n, -1)
     target = env.task.target.copy()
+    cause = [""] * n
     for t in range(steps):
         obs, r, done, infos = env.step(mean_action(model, obs))
         ret += r * alive
@@ -48,11 +50,12 @@ def ended_walk(model, env: HumanoidStonesVecEnv, steps: int) -> dict:
         for i in np.flatnonzero(done & alive):
             alive[i] = False
             fell[i] = not infos[i]["TimeLimit.truncated"]
+            cause[i] = FALL_CAUSES[env.task.fall_cause[i]] if fell[i] else ""
         if not alive.any():
             break
     ended = ~fell & (target == last)
     return {"returns": ret.tolist(), "lengths": length.tolist(), "fell": fell.tolist(), "last": last.tolist(),
-            "target": target.tolist(), "ended": ended.tolist(), "at_last": at_last.tolist()}
+            "target": target.tolist(), "ended": ended.tolist(), "at_last": at_last.tolist(), "cause": cause}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -87,7 +90,8 @@ def main(argv: list[str] | None = None) -> None:
         s = {"mean": r.mean, "stderr": float(r.stderr), "fall_rate": float(np.mean(walk["fell"])),
              "ended_rate": float(np.mean(walk["ended"])),
              "target_last_rate": float(np.mean(np.array(walk["at_last"]) >= 0)),
-             "mean_length": float(np.mean(walk["lengths"]))}
+             "mean_length": float(np.mean(walk["lengths"])),
+             "causes": {c: walk["cause"].count(c) for c in FALL_CAUSES[1:]}}
         if res["walks"]:
             base = next(iter(res["walks"].values()))
             d = PairedDifference.of(base["returns"], walk["returns"])
