@@ -60,6 +60,7 @@ def test_the_target_stops_on_the_last_stone_and_standing_there_is_no_stall():
         paid += [info["reward_terms"]["target_bonus"] for info in infos]
         assert (env.task.since_progress[touching & ~done] == 0).all()
     assert (on_last > 0).all()
+    assert (paid > 0).all()  # the target bonus, which a layout pays only on its last stone
     assert on_last.max() > 5  # standing on it: the stall counter did not grow
 
 

@@ -32,6 +32,11 @@ rest (5 of 100 level-5 rests fell in 400 steps) but not to stop from the walk's 
 set to zero (0.97-0.99 fell; ``scripts/stand_starts.py``). The arrival pose is a split stance across two stones, and a
 stop needs a step onto the same stone. A fine-tune of the walker that is told the stone is its last
 (:func:`told_observation`) did not learn it either.
+
+Sessions 54-55: a fork of the walker trained on layouts that end (``StonesTask.end_stones``,
+``training/humanoid-ends/``) learned to stop on the last stone of 11 of 20 level-2 layouts, none at level 5 yet;
+``stop_walk(ended=True)`` hands over to it told that the layout ends at the alarm's stone (level 5: fall 0.95, as
+plain).
 """
 
 from __future__ import annotations

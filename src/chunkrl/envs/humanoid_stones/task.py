@@ -480,8 +480,9 @@ class StonesTask:
         truncated = np.empty(n, bool)
         stall = -1 if self.stall_steps is None else int(self.stall_steps)
         _reward(np.ascontiguousarray(actions, np.float64), self.act_dof, *self._kernel_args(physics), self.top,
-                self.cell, self.target, self.last, self.contact_run, self.bonus_paid, self.prev_dist, self.since_progress, self.steps,
-                stall, self.cell_reached, self.cell_failed, reward, terms, self.fall_cause, truncated,
+                self.cell, self.target, self.last, self.contact_run, self.bonus_paid, self.prev_dist,
+                self.since_progress, self.steps, stall, self.cell_reached, self.cell_failed, reward, terms,
+                self.fall_cause, truncated,
                 self.termination == "allsteps", self.step_point == "com", self.speed_penalty == "3d")
         return reward, terms, self.fall_cause > 0, truncated
 
