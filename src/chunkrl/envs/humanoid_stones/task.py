@@ -495,4 +495,4 @@ class StonesTask:
 
     def set_row(self, i: int, row: dict) -> None:
         for k in self._FIELDS:  # a row taken before session 54 has no "last": its layout ran to the end
-            getattr(self, k)[i] = row[k] if k in row or k != "last" else N_STONES - 1
+            getattr(self, k)[i] = row.get(k, N_STONES - 1) if k == "last" else row[k]
