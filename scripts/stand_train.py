@@ -168,7 +168,8 @@ def main(argv: list[str] | None = None) -> None:
         vals.append(arr.value)
     vals = np.concatenate(vals)
     cut = float(np.quantile(vals, a.quantile))
-    hard = [s for s, v in zip(snaps, vals) if v < cut]
+    # strictly below the cut, as the committed stander runs drew them; --quantile 1.0 keeps every arrival
+    hard = [s for s, v in zip(snaps, vals) if v < cut or a.quantile == 1.0]
     if a.starts == "both":  # the rests repeated to make up --rest-share of the starts (at least once)
         hard += rests * max(1, round(a.rest_share / (1 - a.rest_share) * len(hard) / len(rests)))
     print(f"{len(snaps)} {a.starts} in {time.time() - t0:.0f} s; V_o quantile {a.quantile}: {cut:.1f}; "

@@ -98,3 +98,118 @@ def test_bad_end_stones_are_refused(bad):
         replace(preset("humanoid"), end_stones=bad)
     with pytest.raises(ValueError, match="humanoid"):
         replace(preset("pendulum"), end_stones=(3, 5))
+
+
+def walk_to_first_arrivals(env, walker, obs, steps=400):
+    """Step the walker until every row has arrived on stone 1 (its target is 2) or ``steps`` run out."""
+    for _ in range(steps):
+        obs, _, done, infos = env.step(mean_action(walker, obs))
+        assert not done.any(), "the shipped walker falls at level 0 before its first arrival"
+        if (env.task.target >= 2).all():
+            return obs, infos
+    raise AssertionError(f"no arrival on stone 1 in {steps} steps: targets {env.task.target}")
+
+
+@pytest.mark.parametrize("ahead", [0, 1])
+def test_a_layout_ended_mid_walk_holds_its_stone_with_no_progress_jump(ahead):
+    walker = PPO.load(EXPERT, device="cpu")
+    env = batch(0)
+    obs, _ = walk_to_first_arrivals(env, walker, env.reset())
+    rows = np.array([0, 2])
+    end = env.task.target[rows] - 1 + ahead
+    told = env.task.observe(env.physics, rows, last=end)  # stop_walk(ended=True, told_ahead=ahead)'s view
+    np.testing.assert_array_equal(env.end_layout(rows, ahead), told)
+    assert env.task.last[rows].tolist() == end.tolist() == env.task.target[rows].tolist()
+    assert env.alarm_ends == 2 and (env.task.last[[1, 3]] == N_STONES - 1).all()
+    obs[rows] = told
+    progress, paid = [], np.zeros(2)
+    for _ in range(300):
+        obs, _, done, infos = env.step(mean_action(walker, obs))
+        progress.append(infos[0]["reward_terms"]["progress"])
+        paid += [infos[i]["reward_terms"]["step_bonus"] for i in rows]
+        if done[rows].any():
+            break
+        assert (env.task.target[rows] == end).all()  # held, as on a layout drawn to end there
+    # d_prev was taken afresh: measured to the stone after the target, the first step would pay ~gap / dt (~40)
+    assert abs(progress[0]) < 5.0
+    if ahead == 0:
+        assert (paid == 0).all()  # the stone stood on paid its step bonus at the arrival
+    with pytest.raises(ValueError, match="target or the stone before"):
+        env.task.end_layout(env.physics, np.array([1]), env.task.target[[1]] + 1)  # beyond the target
+    with pytest.raises(ValueError, match="ahead"):
+        env.end_layout([1], 2)
+
+
+def fake_model(policy, env):
+    from types import SimpleNamespace
+
+    return SimpleNamespace(policy=policy, observation_space=env.observation_space, num_timesteps=0,
+                           get_env=lambda: env, logger=None)
+
+
+def walk_with_alarms(cfg, policy=None, steps=400):
+    """The shipped walker at level 0 with ``alarm_end_callback(cfg)`` after each step, its model's critic
+    ``policy`` (default the walker's), to every row's first arrival: each arrival checked as it comes."""
+    from chunkrl.envs.humanoid_stones.probe import values
+    from chunkrl.experts.ppo import alarm_end_callback
+
+    walker = PPO.load(EXPERT, device="cpu")
+    env = batch(0)
+    model = fake_model(walker.policy if policy is None else policy, env)
+    judge = model if cfg.alarm_critic is None else PPO.load(cfg.alarm_critic, device="cpu")
+    cb = alarm_end_callback(cfg)
+    cb.init_callback(model)
+    obs = env.reset()
+    cb.on_training_start({}, {})
+    seen, ended = np.zeros(4, bool), np.zeros(4, bool)
+    for _ in range(steps):
+        obs, _, done, _ = env.step(mean_action(walker, obs))
+        assert not done.any()
+        plain = obs.copy()
+        arrived = ~seen & (env.task.target == 2)
+        cb.update_locals({"new_obs": obs, "dones": done})
+        cb.on_step()
+        if arrived.any():
+            alarm = values(judge, plain[arrived]) < cfg.alarm_end
+            np.testing.assert_array_equal(env.task.last[arrived] == 1, alarm)  # ended on the stone arrived on
+            # the rows act next on the view of a layout that ends at stone 1 (or the plain one)
+            np.testing.assert_array_equal(obs[arrived], env.task.observe(env.physics, np.flatnonzero(arrived)))
+            assert np.array_equal(obs[arrived][alarm], plain[arrived][alarm]) == (not alarm.any())
+            ended[arrived] = alarm
+        seen |= arrived
+        if seen.all():
+            break
+    assert seen.all() and env.alarm_ends == ended.sum()
+    return ended
+
+
+@pytest.mark.parametrize("threshold,ends", [(1e9, True), (-1e9, False)])
+def test_the_alarm_callback_ends_a_layout_at_an_arrival_whose_value_is_below_the_threshold(threshold, ends):
+    assert (walk_with_alarms(replace(preset("humanoid"), alarm_end=threshold)) == ends).all()
+
+
+def test_a_frozen_alarm_critic_decides_the_alarms_not_the_trained_model():
+    import torch
+
+    class Confident:  # a trained critic that sees no danger anywhere
+        def predict_values(self, obs):
+            return torch.full((len(obs), 1), 1e12)
+
+    cfg = replace(preset("humanoid"), alarm_end=1e9)
+    assert not walk_with_alarms(cfg, Confident()).any()
+    assert walk_with_alarms(replace(cfg, alarm_critic=str(EXPERT)), Confident()).all()
+
+
+def test_alarm_end_is_a_humanoid_setting_with_a_share_in_0_1():
+    with pytest.raises(ValueError, match="humanoid"):
+        replace(preset("pendulum"), alarm_end=100.0)
+    for bad in (0.0, 1.5):
+        with pytest.raises(ValueError, match="alarm_end_share"):
+            replace(preset("humanoid"), alarm_end=100.0, alarm_end_share=bad)
+    with pytest.raises(ValueError, match="needs alarm_end"):
+        replace(preset("humanoid"), alarm_critic=str(EXPERT))
+    from chunkrl.errors import ChunkRLError
+    from chunkrl.experts.ppo import alarm_end_callback
+
+    with pytest.raises(ChunkRLError, match="cannot load alarm_critic"):
+        alarm_end_callback(replace(preset("humanoid"), alarm_end=100.0, alarm_critic="no/such/model.zip"))

@@ -936,3 +936,23 @@ def test_a_climb_mix_or_adaptive_run_logs_the_passes_and_falls_per_pitch_bin(tmp
     assert json.loads((run / "config.json").read_text())["changed"][-1][key] == [getattr(cfg, key), value]
     rows = [json.loads(x) for x in (run / "train_log.jsonl").read_text().splitlines()]
     assert "pitch_passed" not in rows[0] and all(len(r["pitch_passed"]) == 11 == len(r["pitch_failed"]) for r in rows[1:])
+
+
+def test_a_resume_may_switch_on_alarm_ends_and_the_log_counts_them(tmp_path):
+    """--alarm-end on --resume: recorded as a change, the run trains with the callback, and each roll-out's record
+    counts the layouts ended at an alarm (a random 16-wide net reaches few stones: the count is only read back)."""
+    from dataclasses import replace
+
+    from chunkrl.experts.ppo import preset, read_run_config, train_expert
+
+    run = tmp_path / "run"
+    cfg = replace(preset("humanoid"), hidden=(16,) * 5, n_envs=2, n_steps=64, batch_size=64, n_epochs=1,
+                  total_timesteps=128, checkpoint_every=128, eval_episodes=1, progress_eval_every=0, bf16_trunks=False)
+    train_expert(cfg, run, progress=False)
+    train_expert(cfg, run, resume=True, progress=False, total_timesteps=256, alarm_end=1e9, alarm_end_share=0.5)
+    saved = read_run_config(run)
+    assert (saved.alarm_end, saved.alarm_end_share) == (1e9, 0.5)
+    change = json.loads((run / "config.json").read_text())["changed"][-1]
+    assert change["alarm_end"] == [None, 1e9] and change["alarm_end_share"] == [1.0, 0.5]
+    recs = [json.loads(x) for x in (run / "train_log.jsonl").read_text().splitlines()]
+    assert "alarm_ends" not in recs[0] and type(recs[1]["alarm_ends"]) is int

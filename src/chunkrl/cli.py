@@ -90,6 +90,8 @@ def cmd_train_expert(args) -> int:
                        curriculum_threshold=args.curriculum_threshold, climb_mix=args.climb_mix,
                        climb_reach=args.climb_reach, body=args.body, landing_bonus=args.landing_bonus,
                        tilt_level=args.tilt_level, end_stones=tuple(args.end_stones) if args.end_stones else None,
+                       alarm_end=args.alarm_end, alarm_end_ahead=args.alarm_end_ahead,
+                       alarm_end_share=args.alarm_end_share, alarm_critic=args.alarm_critic,
                        **{_rule_dest(flag): getattr(args, _rule_dest(flag)) for flag, *_ in TASK_RULES})
     e = ref["expert"]
     print(f"expert {args.task}: mean {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "
@@ -583,6 +585,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="humanoid, training only: each layout ends at a stone drawn uniformly from LOW..HIGH "
                         "(inclusive; default: the task's 40 stones), so the walk learns to stop on its last stone; "
                         "on --resume, recorded as a change")
+    t.add_argument("--alarm-end", type=float, metavar="V",
+                   help="humanoid, training only: at an arrival where the critic's V_o is below V, end the layout "
+                        "there (--alarm-end-ahead), as a walk is told at its alarm (default: off); on --resume, "
+                        "recorded as a change")
+    t.add_argument("--alarm-end-ahead", type=int, choices=[0, 1],
+                   help="with --alarm-end: end the layout on the stone arrived on (0, default) or the next (1); "
+                        "on --resume, recorded as a change")
+    t.add_argument("--alarm-end-share", type=float, metavar="P",
+                   help="with --alarm-end: the share of the alarms that end their layout (default 1); on --resume, "
+                        "recorded as a change")
+    t.add_argument("--alarm-critic", metavar="ZIP",
+                   help="with --alarm-end: the SB3 .zip whose critic decides the alarms (default: the trained "
+                        "model's own); on --resume, recorded as a change")
     t.add_argument("--body", choices=["allsteps", "v1"],
                    help="humanoid: the body (default allsteps, ALLSTEPS's walker3d.xml placement; v1: the body of "
                         "runs before session 24); on --resume, recorded as a change (the weights carry over)")

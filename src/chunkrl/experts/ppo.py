@@ -208,6 +208,21 @@ class PPOExpertConfig:
     end_stones: tuple[int, int] | None = None
     """Humanoid, training only: each layout's last stone drawn uniformly from (low, high), inclusive
     (task.py ``StonesTask.end_stones``, why); None: the task's own 40 stones. Evaluations never end early."""
+    alarm_end: float | None = None
+    """Humanoid, training only: at an arrival where the critic's V_o (of the observation after it) is below this,
+    the row's layout ends at the stone arrived on, or ``alarm_end_ahead`` 1: at the new target
+    (``HumanoidStonesVecEnv.end_layout``), as ``stop_walk(ended=True, told_ahead=)`` tells a walk at its alarm;
+    None: off. Why (session 56): a walk trained on layouts that end stops on a last stone it has seen coming from
+    ordinary arrivals (level 2, 11 of 20, session 55), and also when told at an arrival (10 of 20), but not at
+    level 5 from the alarm's hard arrivals, which ``end_stones`` layouts rarely end on."""
+    alarm_end_ahead: int = 0
+    """With ``alarm_end``: 0, the layout ends on the stone arrived on; 1, on the next (one stride to plan the stop)."""
+    alarm_end_share: float = 1.0
+    """With ``alarm_end``: the share of the alarms that end their layout (the others walk on), drawn per alarm."""
+    alarm_critic: str | None = None
+    """With ``alarm_end``: an SB3 .zip whose critic's V_o decides the alarms (None: the trained model's own). A frozen
+    critic keeps the alarm where an evaluation puts it (``stop_walk``: the walker's, e.g. the shipped expert's); the
+    trained critic would move it as the stop is learned (the value of an arrival that ends rises, so it ends less)."""
 
     def __post_init__(self):
         if self.actor not in ("mlp", "allsteps"):
@@ -269,6 +284,14 @@ class PPOExpertConfig:
             if self.task != "humanoid":
                 raise ValueError(f"end_stones is a humanoid setting, not {self.task!r}'s")
             check_end_stones(self.end_stones)
+        if self.alarm_end is not None and self.task != "humanoid":
+            raise ValueError(f"alarm_end is a humanoid setting, not {self.task!r}'s")
+        if self.alarm_end_ahead not in (0, 1):
+            raise ValueError(f"alarm_end_ahead must be 0 or 1, got {self.alarm_end_ahead}")
+        if not 0.0 < self.alarm_end_share <= 1.0:
+            raise ValueError(f"alarm_end_share must be in (0, 1], got {self.alarm_end_share}")
+        if self.alarm_critic is not None and self.alarm_end is None:
+            raise ValueError("alarm_critic decides alarm_end's alarms: it needs alarm_end")
         if not 0.0 <= self.climb_mix < 1.0:
             raise ValueError(f"climb_mix must be in [0, 1), got {self.climb_mix}")
         if self.climb_mix and not self.curriculum:
@@ -529,6 +552,8 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
                 rec["curriculum_level"] = int(self.training_env.get_attr("curriculum_level")[0])
             if cfg.visited_starts:  # cumulative since the env was made: snapshots taken, resets restored
                 rec["visited_offered"], rec["visited_restored"] = self.training_env.get_attr("visited_counts")[0]
+            if cfg.alarm_end is not None:  # cumulative since the env was made: layouts ended at an alarm
+                rec["alarm_ends"] = int(self.training_env.get_attr("alarm_ends")[0])
             if cfg.landing_bonus:  # cumulative since the env was made: big-step-up arrivals paid, bonus paid
                 rec["landing_climbs"], rec["landing_paid"] = self.training_env.get_attr("landing_counts")[0]
             # cumulative since the env was made, per pitch bin (-40 .. +40 deg): the climbs' progress wherever the
@@ -613,6 +638,59 @@ def _curriculum_callback(out: Path, cfg: PPOExpertConfig):
             atomic_write_json(out / "curriculum.json", state)
 
     return Curriculum()
+
+
+def _humanoid_vec(venv):
+    """The HumanoidStonesVecEnv under SB3's wrappers (VecMonitor, VecNormalize)."""
+    from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
+
+    while not isinstance(venv, HumanoidStonesVecEnv):
+        venv = venv.venv
+    return venv
+
+
+def alarm_end_callback(cfg: PPOExpertConfig):
+    """``cfg.alarm_end``: after each step, the rows that arrived on a stone (not yet on their layout's last) with the
+    critic's V_o below ``alarm_end`` have their layouts ended (``alarm_end_ahead``), a share ``alarm_end_share`` of
+    them, and the observation the rows act on next is the ended one (as ``stop_walk`` hands over: the told view at
+    once)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from chunkrl.envs.humanoid_stones.probe import values
+
+    critic = None
+    if cfg.alarm_critic is not None:
+        from stable_baselines3 import PPO
+
+        try:
+            critic = PPO.load(cfg.alarm_critic, device="cpu")
+        except Exception as exc:
+            raise ChunkRLError(f"cannot load alarm_critic {cfg.alarm_critic}: {exc.__class__.__name__}") from None
+
+    class AlarmEnd(BaseCallback):
+        def _on_training_start(self) -> None:
+            self.env = _humanoid_vec(self.training_env)
+            self.critic = self.model if critic is None else critic
+            if self.critic.observation_space.shape != self.env.observation_space.shape:
+                raise ChunkRLError(f"alarm_critic observes {self.critic.observation_space.shape}, the task "
+                                   f"{self.env.observation_space.shape}")
+            self.rng = np.random.default_rng([cfg.seed, int(self.num_timesteps)])  # a resume draws anew, seeded
+            self.before = self.env.task.target.copy()
+
+        def _on_step(self) -> bool:
+            task, dones = self.env.task, np.asarray(self.locals["dones"], bool)
+            # a reset row's target went back to 1: not an arrival
+            arrived = np.flatnonzero((task.target != self.before) & ~dones & (task.target < task.last))
+            if len(arrived):
+                obs = self.locals["new_obs"]  # the array the policy acts on next (SB3 keeps it as _last_obs)
+                alarm = values(self.critic, obs[arrived]) < cfg.alarm_end
+                low = arrived[alarm & (self.rng.random(len(arrived)) < cfg.alarm_end_share)]
+                if len(low):
+                    obs[low] = self.env.end_layout(low, cfg.alarm_end_ahead)
+            self.before = task.target.copy()
+            return True
+
+    return AlarmEnd()
 
 
 def bf16_trunks(cfg: PPOExpertConfig) -> bool:
@@ -803,7 +881,8 @@ RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_lev
                     "learning_rate", "lr_min", "action_std_reset", "visited_starts", "visited_min_target",
                     "visited_failed_climbs",
                     "curriculum_ceiling", "curriculum_threshold", "climb_mix", "climb_reach", "termination", "body",
-                    "step_point", "speed_penalty", "start", "landing_bonus", "tilt_level", "end_stones")
+                    "step_point", "speed_penalty", "start", "landing_bonus", "tilt_level", "end_stones",
+                    "alarm_end", "alarm_end_ahead", "alarm_end_share", "alarm_critic")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 
@@ -932,6 +1011,8 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
         callbacks = [_make_callback(out, cfg, t0)]
         if cfg.curriculum:
             callbacks.insert(0, _curriculum_callback(out, cfg))
+        if cfg.alarm_end is not None:  # after the curriculum's and the log's (no roll-out hooks): per step only
+            callbacks.append(alarm_end_callback(cfg))
         model.learn(remaining, callback=callbacks, reset_num_timesteps=False, progress_bar=progress)
         _atomic_save(model, ckpt)
     wall = time.time() - t0

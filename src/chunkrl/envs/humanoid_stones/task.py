@@ -470,6 +470,29 @@ class StonesTask:
                  out)
         return out
 
+    def end_layout(self, physics: BatchPhysics, rows: np.ndarray, stones: np.ndarray) -> None:
+        """End rows ``rows``'s layouts mid-episode at ``stones`` (len(rows),): each the stone the row stands on (its
+        target's predecessor) or its target. From here the task holds the target there, pays its target bonus and
+        counts no stall on it, as on a layout drawn to end there (``end_stones``); on the stone stood on its step
+        bonus counts as paid. Nothing moves: the stones after stay (a walk handed over at an alarm,
+        ``stop_walk(ended=True)``, has them too; the observation no longer shows them), and the stone stood on keeps
+        its slot (the window holds BEHIND stones behind the target). Progress, (d_prev - d_now) / dt (allsteps.md),
+        is measured to the new last stone from now on, so d_prev is taken afresh: the one kept was to the stone
+        after the target, and the next step would pay the gap as progress."""
+        rows, stones = np.asarray(rows, np.int64), np.asarray(stones, np.int64)
+        k = self.target[rows]
+        bad = (stones.shape != rows.shape) or np.any((stones < k - 1) | (stones > k) | (stones < 1)
+                                                     | (stones > self.last[rows]))
+        if bad:
+            raise ValueError(f"stones must be ({len(rows)},), each the row's target or the stone before it, in "
+                             f"1..its layout's last; got {stones.tolist()} for targets {k.tolist()}")
+        back = rows[stones < k]
+        self.target[back], self.bonus_paid[back] = stones[stones < k], True
+        self.last[rows], self.since_progress[rows] = stones, 0
+        root = physics.sensordata[rows][:, SENSOR_ROOT_POS]  # as _reward reads it
+        d = self.top[rows, stones, :2] - root[:, :2]
+        self.prev_dist[rows] = np.hypot(d[:, 0], d[:, 1])
+
     def reward(self, physics: BatchPhysics, actions: np.ndarray):
         """Reward terms after a control step; advances targets and counts cell outcomes.
 

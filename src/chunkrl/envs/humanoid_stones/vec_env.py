@@ -67,6 +67,8 @@ class HumanoidStonesVecEnv(VecEnv):
         """Training aid (landing.py): a bonus for landing well onto a big step up, added to the reward."""
         if caps := tilt_caps(tilt_level):  # training aid (PPOExpertConfig.tilt_level): the tilts held lower
             self.task.layout_options = {"caps": caps}
+        self.alarm_ends = 0
+        """Layouts ended mid-episode by :meth:`end_layout` since the env was made (a training aid's count)."""
 
     def _reset_one(self, i: int) -> None:
         # Same seeding as HumanoidStonesEnv.reset(seed=...): gymnasium's np_random.
@@ -114,6 +116,17 @@ class HumanoidStonesVecEnv(VecEnv):
             obs[rows] = self.task.observe(self.physics, rows)
         return obs, reward.astype(np.float32), dones, infos
 
+    def end_layout(self, rows, ahead: int = 0) -> np.ndarray:
+        """End rows ``rows``'s layouts at the stone each stands on (``ahead`` 0) or at its target (1), as
+        ``stop_walk(ended=True, told_ahead=ahead)`` tells a walk (``StonesTask.end_layout``) -> their observations
+        from now on, (len(rows), obs_dim), for the action the rows take next."""
+        if ahead not in (0, 1):
+            raise ValueError(f"ahead must be 0 (the stone stood on) or 1 (the target), got {ahead}")
+        rows = np.asarray(rows, np.int64)
+        self.task.end_layout(self.physics, rows, self.task.target[rows] - 1 + ahead)
+        self.alarm_ends += len(rows)
+        return self.task.observe(self.physics, rows)
+
     def close(self) -> None:
         self.physics.close()
 
@@ -134,6 +147,8 @@ class HumanoidStonesVecEnv(VecEnv):
         if attr_name == "visited_counts":  # shared: (snapshots offered, resets restored), visited.py
             v = self.visited
             return [(v.offered, v.restored) if v is not None else (0, 0)] * len(self._targets(indices))
+        if attr_name == "alarm_ends":  # shared: layouts ended mid-episode (end_layout)
+            return [self.alarm_ends] * len(self._targets(indices))
         if attr_name == "landing_counts":  # shared: (big-step-up arrivals paid, bonus paid), landing.py
             v = self.landing
             return [(v.climbs, v.paid) if v is not None else (0, 0.0)] * len(self._targets(indices))
