@@ -33,9 +33,12 @@ def paired(before, after) -> tuple[float, float]:
 def summarise(walk: dict) -> dict:
     r = ReturnStats.of(walk["returns"])
     stopped = np.array(walk["stopped_at"]) >= 0
+    # how long the stops held: a stop that fails still shows learning as it holds longer (session 56)
+    up = (np.array(walk["lengths"]) - np.array(walk["stopped_at"]))[stopped]
     return {"mean": r.mean, "stderr": float(r.stderr),
             "fall_rate": float(np.mean(walk["fell"])), "stop_rate": float(stopped.mean()),
             "fall_rate_after_stop": float(np.mean(np.array(walk["fell"])[stopped])) if stopped.any() else None,
+            "median_steps_up_after_stop": float(np.median(up)) if stopped.any() else None,
             "mean_stones": float(np.mean(walk["stones"])), "mean_length": float(np.mean(walk["lengths"]))}
 
 

@@ -16,6 +16,22 @@ def rng():
 
 
 @pytest.fixture
+def script():
+    """``script(name)``: the module of scripts/NAME.py (the scripts are not a package)."""
+    import importlib.util
+    from pathlib import Path
+
+    def load(name: str):
+        path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load
+
+
+@pytest.fixture
 def train_expert_overrides(monkeypatch):
     """``run(argv)`` runs the CLI with a stand-in for ppo.train_expert (from then on) and returns the
     overrides it was passed (those not None), without training."""

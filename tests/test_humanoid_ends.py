@@ -213,3 +213,23 @@ def test_alarm_end_is_a_humanoid_setting_with_a_share_in_0_1():
 
     with pytest.raises(ChunkRLError, match="cannot load alarm_critic"):
         alarm_end_callback(replace(preset("humanoid"), alarm_end=100.0, alarm_critic="no/such/model.zip"))
+
+
+def test_the_alarm_settings_are_train_expert_flags_a_resume_may_change(train_expert_overrides):
+    from chunkrl.experts.ppo import RESUME_OVERRIDES
+
+    got = train_expert_overrides(["train-expert", "--task", "humanoid", "--out", "unused", "--resume",
+                                  "--alarm-end", "300", "--alarm-end-ahead", "1", "--alarm-end-share", "0.5",
+                                  "--alarm-critic", str(EXPERT)])
+    want = {"alarm_end": 300.0, "alarm_end_ahead": 1, "alarm_end_share": 0.5, "alarm_critic": str(EXPERT)}
+    assert {k: got.get(k) for k in want} == want and set(want) <= set(RESUME_OVERRIDES)
+
+
+def test_stand_eval_summarises_how_long_the_stops_held(script):
+    module = script("stand_eval")
+    walk = {"returns": [3000.0, 900.0, 1500.0], "lengths": [1000, 300, 500], "stopped_at": [200, -1, 450],
+            "fell": [False, True, True], "stones": [5, 9, 12]}
+    s = module.summarise(walk)
+    assert s["stop_rate"] == pytest.approx(2 / 3) and s["fall_rate_after_stop"] == 0.5
+    assert s["median_steps_up_after_stop"] == 425.0  # 800 and 50 steps after the stops; the walk on is not one
+    assert module.summarise({**walk, "stopped_at": [-1] * 3})["median_steps_up_after_stop"] is None

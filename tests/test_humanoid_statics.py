@@ -91,19 +91,8 @@ def test_climb_hip_height_and_bad_input(statics):
         OneFootStatics(XML, foot="middle")
 
 
-def _script(name: str):
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_climb_torques_summary_counts_by_outcome_and_band():
-    ct = _script("climb_torques")
+def test_climb_torques_summary_counts_by_outcome_and_band(script):
+    ct = script("climb_torques")
 
     def climb(dz, outcome, knee, landing_x=-0.1):
         series = {f"{r}_{j}": list(knee) for r in ("lead", "trail") for j in ct.JOINTS}
@@ -123,8 +112,8 @@ def test_climb_torques_summary_counts_by_outcome_and_band():
     assert "passed" not in ct.summary(done, (0.38, 0.52))
 
 
-def test_climb_pass_rate_by_landing():
-    ct = _script("climb_torques")
+def test_climb_pass_rate_by_landing(script):
+    ct = script("climb_torques")
     done = [{"landing_x": x, "outcome": o} for x, o in
             [(-0.35, "fell"), (-0.32, "fell"), (-0.31, "passed"), (-0.12, "passed"), (-0.11, "fell"), (0.05, "passed")]]
     rows = ct.pass_rate_by_landing(done)
@@ -133,8 +122,8 @@ def test_climb_pass_rate_by_landing():
     assert rows[0]["landing_x"] == [-0.6, -0.3]
 
 
-def test_climb_landings_by_gap_count_the_back_edge_share_per_bin():
-    ct = _script("climb_torques")
+def test_climb_landings_by_gap_count_the_back_edge_share_per_bin(script):
+    ct = script("climb_torques")
     done = [{"gap": g, "dz": 0.35, "landing_x": x, "vx": v, "outcome": o} for g, x, v, o in
             [(0.62, -0.30, 0.9, "fell"), (0.64, -0.10, 1.5, "passed"), (0.66, -0.25, 1.2, "passed"),
              (0.90, -0.26, 1.0, "fell")]]
@@ -148,12 +137,12 @@ def test_climb_landings_by_gap_count_the_back_edge_share_per_bin():
     assert [r["climbs"] for r in ct.landing_by(done, ct.DZ_EDGES, "dz")] == [4]
 
 
-def test_stone_hazard_shape_reads_the_target_and_the_stance_stone():
+def test_stone_hazard_shape_reads_the_target_and_the_stance_stone(script):
     """by_shape: the step onto the target and its larger tilt, the same for the stone before it,
     each outcome counted in its (step, tilt) bin."""
     from types import SimpleNamespace
 
-    sh = _script("stone_hazard")
+    sh = script("stone_hazard")
     top = np.zeros((2, 6, 3))
     top[0, :, 2] = [0.0, 0.0, 0.0, 0.4, 0.2, 0.2]  # row 0 stands on stone 3 (0.4 up) going for 4 (0.2 down)
     tilt = np.zeros((2, 6, 2))
@@ -171,10 +160,10 @@ def test_stone_hazard_shape_reads_the_target_and_the_stance_stone():
     assert stance["+0.3..+0.6"]["0..6"] == {"attempts": 1, "failures": 1}
 
 
-def test_pass_rates_take_differences_of_the_cumulative_counts_and_restart_with_a_new_env():
+def test_pass_rates_take_differences_of_the_cumulative_counts_and_restart_with_a_new_env(script):
     """Each row's counters are cumulative since its env was made: a window sums row-to-row
     differences, and a new process (wall_s falls, or a count falls) starts from its own counts."""
-    pr = _script("pass_rates")
+    pr = script("pass_rates")
 
     def row(t, wall, passed_top, failed_top):
         p, f = [10] * 11, [0] * 11
@@ -204,11 +193,11 @@ def test_pass_rates_take_differences_of_the_cumulative_counts_and_restart_with_a
         pr.windows(rows, 0, 0)
 
 
-def test_fork_eval_names_the_shipped_experts_committed_evaluations_and_refuses_a_missing_baseline(tmp_path,
+def test_fork_eval_names_the_shipped_experts_committed_evaluations_and_refuses_a_missing_baseline(script, tmp_path,
                                                                                                    monkeypatch):
     from pathlib import Path
 
-    fe = _script("fork_eval")
+    fe = script("fork_eval")
     repo = Path(__file__).resolve().parents[1]
     # The driver pairs against these by name: every one must be a committed evaluation with the seed and the episode
     # count the name promises, or the comparison pairs the wrong episodes.
@@ -225,14 +214,14 @@ def test_fork_eval_names_the_shipped_experts_committed_evaluations_and_refuses_a
         fe.main(["--policy", str(repo / "README.md"), "--name", "x", "--base", "no-such-run"])
 
 
-def test_climb_es_runs_end_to_end_and_writes_an_offset_that_loads_as_an_expert(tmp_path):
+def test_climb_es_runs_end_to_end_and_writes_an_offset_that_loads_as_an_expert(script, tmp_path):
     """A tiny run: two sets of climbs, one iteration; the zero offset reproduces the held-out climbs' outcomes, the
     log and the summary are written, offset.json loads as an expert; --init refuses another window."""
     from chunkrl.experts.climb_offset import read_offset
     from chunkrl.experts.expert import load_expert
     from chunkrl.shipped import shipped_expert_dir
 
-    es = _script("climb_es")
+    es = script("climb_es")
     policy = str(shipped_expert_dir("humanoid") / "model.zip")
     out = tmp_path / "es"
     es.main(["--policy", policy, "--out", str(out), "--envs", "8", "--steps", "400", "--iterations", "1",
