@@ -122,8 +122,9 @@ def test_a_layout_ended_mid_walk_holds_its_stone_with_no_progress_jump(ahead):
     assert env.task.last[rows].tolist() == end.tolist() == env.task.target[rows].tolist()
     assert env.alarm_ends == 2 and (env.task.last[[1, 3]] == N_STONES - 1).all()
     obs[rows] = told
+    env.task.stall_steps = 60  # the walker, never taught to stop, walks off the held stone and stalls
     progress, paid = [], np.zeros(2)
-    for _ in range(300):
+    for t in range(300):
         obs, _, done, infos = env.step(mean_action(walker, obs))
         progress.append(infos[0]["reward_terms"]["progress"])
         paid += [infos[i]["reward_terms"]["step_bonus"] for i in rows]
@@ -132,6 +133,9 @@ def test_a_layout_ended_mid_walk_holds_its_stone_with_no_progress_jump(ahead):
         assert (env.task.target[rows] == end).all()  # held, as on a layout drawn to end there
     # d_prev was taken afresh: measured to the stone after the target, the first step would pay ~gap / dt (~40)
     assert abs(progress[0]) < 5.0
+    over = int(done[rows].sum())
+    assert over > 0 and not done[[1, 3]].any()  # the rows walking on do not stall
+    assert env.alarm_outcomes == [over, 0, over * (t + 1)]  # episodes over after an end, up to the limit, steps
     if ahead == 0:
         assert (paid == 0).all()  # the stone stood on paid its step bonus at the arrival
     with pytest.raises(ValueError, match="target or the stone before"):

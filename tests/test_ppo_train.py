@@ -955,4 +955,6 @@ def test_a_resume_may_switch_on_alarm_ends_and_the_log_counts_them(tmp_path):
     change = json.loads((run / "config.json").read_text())["changed"][-1]
     assert change["alarm_end"] == [None, 1e9] and change["alarm_end_share"] == [1.0, 0.5]
     recs = [json.loads(x) for x in (run / "train_log.jsonl").read_text().splitlines()]
-    assert "alarm_ends" not in recs[0] and type(recs[1]["alarm_ends"]) is int
+    assert "alarm_ends" not in recs[0]
+    assert {k: type(recs[1].get(k)) for k in ("alarm_ends", "alarm_over", "alarm_to_limit", "alarm_steps_up")} \
+        == dict.fromkeys(("alarm_ends", "alarm_over", "alarm_to_limit", "alarm_steps_up"), int)

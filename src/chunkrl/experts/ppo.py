@@ -552,8 +552,10 @@ def _make_callback(out: Path, cfg: PPOExpertConfig, start_time: float):
                 rec["curriculum_level"] = int(self.training_env.get_attr("curriculum_level")[0])
             if cfg.visited_starts:  # cumulative since the env was made: snapshots taken, resets restored
                 rec["visited_offered"], rec["visited_restored"] = self.training_env.get_attr("visited_counts")[0]
-            if cfg.alarm_end is not None:  # cumulative since the env was made: layouts ended at an alarm
-                rec["alarm_ends"] = int(self.training_env.get_attr("alarm_ends")[0])
+            if cfg.alarm_end is not None:  # cumulative since the env was made: layouts ended at an alarm; of their
+                # episodes, those over, those up to the time limit, and the steps stood after the ends
+                ends = self.training_env.get_attr("alarm_ends")[0]
+                rec["alarm_ends"], rec["alarm_over"], rec["alarm_to_limit"], rec["alarm_steps_up"] = map(int, ends)
             if cfg.landing_bonus:  # cumulative since the env was made: big-step-up arrivals paid, bonus paid
                 rec["landing_climbs"], rec["landing_paid"] = self.training_env.get_attr("landing_counts")[0]
             # cumulative since the env was made, per pitch bin (-40 .. +40 deg): the climbs' progress wherever the

@@ -69,8 +69,13 @@ class HumanoidStonesVecEnv(VecEnv):
             self.task.layout_options = {"caps": caps}
         self.alarm_ends = 0
         """Layouts ended mid-episode by :meth:`end_layout` since the env was made (a training aid's count)."""
+        self.alarm_outcomes = [0, 0, 0]
+        """Of those, since the env was made: episodes over, how many reached the time limit, steps stood in all
+        from the end to the episode's (how the stop is learned, per roll-out)."""
+        self._ended_at = np.full(num_envs, -1)  # the step of each row's end_layout, -1: none this episode
 
     def _reset_one(self, i: int) -> None:
+        self._ended_at[i] = -1
         # Same seeding as HumanoidStonesEnv.reset(seed=...): gymnasium's np_random.
         self._rngs[i], _ = gym.utils.seeding.np_random(self._next_seed[i])
         self._next_seed[i] += 1
@@ -110,6 +115,10 @@ class HumanoidStonesVecEnv(VecEnv):
         for i in np.flatnonzero(dones):
             infos[i]["terminal_observation"] = obs[i].copy()
             infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not fell[i])
+            if self._ended_at[i] >= 0:
+                o = self.alarm_outcomes
+                o[0], o[1], o[2] = o[0] + 1, o[1] + infos[i]["TimeLimit.truncated"], \
+                    o[2] + int(self.task.steps[i] - self._ended_at[i])
             self._reset_one(i)
         if dones.any():  # first observations of the new episodes, for the reset rows only
             rows = np.flatnonzero(dones)
@@ -125,6 +134,7 @@ class HumanoidStonesVecEnv(VecEnv):
         rows = np.asarray(rows, np.int64)
         self.task.end_layout(self.physics, rows, self.task.target[rows] - 1 + ahead)
         self.alarm_ends += len(rows)
+        self._ended_at[rows] = self.task.steps[rows]
         return self.task.observe(self.physics, rows)
 
     def close(self) -> None:
@@ -147,8 +157,8 @@ class HumanoidStonesVecEnv(VecEnv):
         if attr_name == "visited_counts":  # shared: (snapshots offered, resets restored), visited.py
             v = self.visited
             return [(v.offered, v.restored) if v is not None else (0, 0)] * len(self._targets(indices))
-        if attr_name == "alarm_ends":  # shared: layouts ended mid-episode (end_layout)
-            return [self.alarm_ends] * len(self._targets(indices))
+        if attr_name == "alarm_ends":  # shared: layouts ended mid-episode (end_layout), and how those episodes ended
+            return [(self.alarm_ends, *self.alarm_outcomes)] * len(self._targets(indices))
         if attr_name == "landing_counts":  # shared: (big-step-up arrivals paid, bonus paid), landing.py
             v = self.landing
             return [(v.climbs, v.paid) if v is not None else (0, 0.0)] * len(self._targets(indices))
