@@ -237,3 +237,14 @@ def test_stand_eval_summarises_how_long_the_stops_held(script):
     assert s["stop_rate"] == pytest.approx(2 / 3) and s["fall_rate_after_stop"] == 0.5
     assert s["median_steps_up_after_stop"] == 425.0  # 800 and 50 steps after the stops; the walk on is not one
     assert module.summarise({**walk, "stopped_at": [-1] * 3})["median_steps_up_after_stop"] is None
+
+
+def test_arrival_values_bands_count_the_falls_within_60_and_150_steps(script):
+    av = script("arrival_values")
+    value = np.array([-5.0, 100.0, 120.0, 200.0, 500.0])
+    left = np.array([10.0, 70.0, np.inf, 20.0, 149.0])
+    got = {(b["v_lo"], b["v_hi"]): b for b in av.bands(value, left)}
+    assert list(got) == [(-np.inf, 0.0), (0.0, 150.0), (150.0, 300.0), (450.0, 600.0)]  # no arrival in 300-450
+    assert got[(0.0, 150.0)] == {"v_lo": 0.0, "v_hi": 150.0, "arrivals": 2, "fell_within_60": 0.0,
+                                 "fell_within_150": 0.5}
+    assert got[(450.0, 600.0)]["fell_within_150"] == 1.0 and got[(-np.inf, 0.0)]["fell_within_60"] == 1.0
