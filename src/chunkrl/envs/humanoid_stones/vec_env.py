@@ -115,10 +115,10 @@ class HumanoidStonesVecEnv(VecEnv):
         for i in np.flatnonzero(dones):
             infos[i]["terminal_observation"] = obs[i].copy()
             infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not fell[i])
-            if self._ended_at[i] >= 0:
-                o = self.alarm_outcomes
-                o[0], o[1], o[2] = o[0] + 1, o[1] + infos[i]["TimeLimit.truncated"], \
-                    o[2] + int(self.task.steps[i] - self._ended_at[i])
+            if self._ended_at[i] >= 0:  # an episode ended mid-walk is over: how long it stood after the end
+                self.alarm_outcomes[0] += 1
+                self.alarm_outcomes[1] += infos[i]["TimeLimit.truncated"]
+                self.alarm_outcomes[2] += int(self.task.steps[i] - self._ended_at[i])
             self._reset_one(i)
         if dones.any():  # first observations of the new episodes, for the reset rows only
             rows = np.flatnonzero(dones)
