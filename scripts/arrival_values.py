@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 from stable_baselines3 import PPO
 
-from chunkrl.envs.humanoid_stones.probe import expert_batch, mean_action, values
+from chunkrl.envs.humanoid_stones.probe import expert_batch
+from chunkrl.envs.humanoid_stones.stand import collect_arrivals
 from chunkrl.nets import atomic_write_json
 
 BANDS = (-np.inf, 0.0, 150.0, 300.0, 450.0, 600.0, np.inf)
@@ -46,33 +47,18 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", required=True, help="JSON file")
     a = p.parse_args(argv)
     walker, env = expert_batch(a.policy, a.level, a.episodes, a.seed)
-    critic = walker if a.critic is None else PPO.load(a.critic, device="cpu")
+    critic = None if a.critic is None else PPO.load(a.critic, device="cpu")
     env.seed_rows([a.seed + i for i in range(a.episodes)])
-    obs = env.reset()
-    n = env.num_envs
-    alive, fall_t = np.ones(n, bool), np.full(n, np.inf)
-    arrivals = []  # (row, step, stone, V_o)
-    for t in range(a.steps):
-        before = env.task.target.copy()
-        obs, _, done, infos = env.step(mean_action(walker, obs))
-        for i in np.flatnonzero(done & alive):
-            alive[i] = False
-            if not infos[i]["TimeLimit.truncated"]:
-                fall_t[i] = t
-        got = np.flatnonzero(alive & (env.task.target != before))
-        if len(got):
-            arrivals += zip(got.tolist(), [t] * len(got), (env.task.target[got] - 1).tolist(),
-                            values(critic, obs[got]).tolist())
-        if not alive.any():
-            break
-    row, step, _, value = (np.array(c) for c in zip(*arrivals))
-    table = bands(value, fall_t[row] - step)
-    print(f"{len(arrivals)} arrivals, {int(np.isfinite(fall_t).sum())} of {n} episodes fell")
+    arr = collect_arrivals(walker, env, a.steps, critic)
+    table = bands(arr.value, arr.fell_at[arr.row] - arr.step)
+    falls = int(np.isfinite(arr.fell_at).sum())
+    print(f"{len(arr.value)} arrivals, {falls} of {env.num_envs} episodes fell")
     for b in table:
         print(b)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(a.out, {"args": vars(a), "bands": table, "falls": int(np.isfinite(fall_t).sum()),
-                              "arrivals": [dict(zip(("row", "step", "stone", "value"), x)) for x in arrivals]})
+    atomic_write_json(a.out, {"args": vars(a), "bands": table, "falls": falls,
+                              "arrivals": [{"row": int(r), "step": int(t), "stone": int(k), "value": float(v)}
+                                           for r, t, k, v in zip(arr.row, arr.step, arr.stone, arr.value)]})
 
 
 if __name__ == "__main__":

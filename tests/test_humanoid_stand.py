@@ -34,6 +34,10 @@ def test_arrival_snapshots_restart_the_walk_where_it_was(walker):
     arr = collect_arrivals(walker, env, steps=200)
     assert len(arr.snaps) >= 4 and arr.value.shape == arr.stone.shape == (len(arr.snaps),)
     assert (arr.stone >= 1).all()
+    for r in range(4):  # each row's arrivals in order, one stone each, all before its fall (if it fell)
+        mine = arr.row == r
+        assert (np.diff(arr.step[mine]) > 0).all() and (np.diff(arr.stone[mine]) == 1).all()
+        assert (arr.step[mine] < arr.fell_at[r]).all()
     # the walk goes on from a snapshot as it went on in the collection: replay the first row's walk to its second
     # arrival and compare the state with the snapshot taken there
     env.seed_rows(ROWS[:4])

@@ -36,7 +36,8 @@ stop needs a step onto the same stone. A fine-tune of the walker that is told th
 Sessions 54-55: a fork of the walker trained on layouts that end (``StonesTask.end_stones``,
 ``training/humanoid-ends/``) learned to stop on the last stone of 11 of 20 level-2 layouts, none at level 5 yet;
 ``stop_walk(ended=True)`` hands over to it told that the layout ends at the alarm's stone (level 5: fall 0.95, as
-plain).
+plain). Session 56 trained that fork at level 5 with the layout ended at the alarm (``PPOExpertConfig.alarm_end``):
+18.2M steps, and the hand-over still falls 0.85-0.95.
 """
 
 from __future__ import annotations
@@ -63,26 +64,36 @@ class Arrivals:
     snaps: list
     value: np.ndarray  # (J,)
     stone: np.ndarray  # (J,) the stone arrived on (target - 1 after the arrival)
+    row: np.ndarray  # (J,) the batch row (episode) of each arrival
+    step: np.ndarray  # (J,) the control step of each arrival
+    fell_at: np.ndarray  # (N,) per row, the step its episode fell at (inf: it did not fall)
 
 
-def collect_arrivals(model, env: HumanoidStonesVecEnv, steps: int = 1000) -> Arrivals:
-    """One deterministic episode per row (from ``env``'s next reset), a snapshot at every arrival on a stone."""
+def collect_arrivals(model, env: HumanoidStonesVecEnv, steps: int = 1000, critic=None) -> Arrivals:
+    """One deterministic episode per row (from ``env``'s next reset), a snapshot at every arrival on a stone, its V_o
+    under ``critic``'s value net (default ``model``'s)."""
+    critic = model if critic is None else critic
     obs = env.reset()
     n = env.num_envs
-    alive = np.ones(n, bool)
-    snaps, vals, stones = [], [], []
-    for _ in range(steps):
+    alive, fell_at = np.ones(n, bool), np.full(n, np.inf)
+    snaps, vals, stones, rows, at = [], [], [], [], []
+    for t in range(steps):
         before = env.task.target.copy()
-        obs, _, done, _ = env.step(mean_action(model, obs))
+        obs, _, done, infos = env.step(mean_action(model, obs))
+        for i in np.flatnonzero(done & alive):
+            if not infos[i]["TimeLimit.truncated"]:
+                fell_at[i] = t
         alive &= ~done
         arrived = np.flatnonzero(alive & (env.task.target != before))
         if len(arrived):
             snaps += [take_row(env, int(i)) for i in arrived]
-            vals += values(model, obs[arrived]).tolist()
+            vals += values(critic, obs[arrived]).tolist()
             stones += (env.task.target[arrived] - 1).tolist()
+            rows += arrived.tolist()
+            at += [t] * len(arrived)
         if not alive.any():
             break
-    return Arrivals(snaps, np.array(vals), np.array(stones, int))
+    return Arrivals(snaps, np.array(vals), np.array(stones, int), np.array(rows, int), np.array(at, int), fell_at)
 
 
 def told_observation(env: HumanoidStonesVecEnv, rows: np.ndarray, stones: np.ndarray) -> np.ndarray:
