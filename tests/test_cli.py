@@ -325,19 +325,20 @@ def test_train_expert_rejects_bad_settings_in_one_line_before_making_a_run(tmp_p
 
 def test_the_humanoid_task_rule_flags_match_the_task_and_reach_the_env(tmp_path, capsys):
     """Each TASK_RULES flag offers task.py's choices, ALLSTEPS's first (the default); evaluate builds
-    the env with the ones given, records all four in eval.json, and refuses them for another task."""
+    the env with the ones given, records all five in eval.json, and refuses them for another task."""
     from chunkrl.cli import TASK_RULES
     from chunkrl.envs.humanoid_stones import task as T
 
     for flag, choices, const, *_ in TASK_RULES:
         assert tuple(choices) == getattr(T, const), flag
     args = ["evaluate", "--task", "humanoid", "--episodes", "1", "--level", "1"]
-    assert main(args + ["--start", "rest", "--speed-penalty", "horizontal", "--out", str(tmp_path / "old")]) == 0
+    assert main(args + ["--start", "rest", "--speed-penalty", "horizontal", "--advance", "paper",
+                        "--out", str(tmp_path / "old")]) == 0
     assert main(args + ["--out", str(tmp_path / "new")]) == 0
     old, new = (json.loads((tmp_path / d / "eval.json").read_text()) for d in ("old", "new"))
-    rules = ("termination", "step_point", "speed_penalty", "start")
-    assert tuple(old[k] for k in rules) == ("allsteps", "com", "horizontal", "rest")
-    assert tuple(new[k] for k in rules) == ("allsteps", "com", "3d", "running")
+    rules = ("termination", "step_point", "speed_penalty", "start", "advance")
+    assert tuple(old[k] for k in rules) == ("allsteps", "com", "horizontal", "rest", "paper")
+    assert tuple(new[k] for k in rules) == ("allsteps", "com", "3d", "running", "later")
     assert old["mean"] != new["mean"]  # another reset pose: another episode
     capsys.readouterr()
     assert main(["evaluate", "--task", "pendulum", "--start", "rest", "--episodes", "1", "--out", str(tmp_path / "p")]) == 2

@@ -82,8 +82,15 @@ def reward_reference(task, st, ph, actions):
     pay = touch_target & ~st["bonus_paid"]
     terms["step_bonus"] = np.where(pay, T.STEP_BONUS * np.exp(-fd / T.STEP_BONUS_SCALE), 0.0)
     st["bonus_paid"] |= pay
-    st["contact_run"] = np.where(touch_target, st["contact_run"] + 1, 0)
-    reached = touch_target & (st["contact_run"] >= T.CONTACT_STEPS_TO_ADVANCE) & (tgt < N_STONES - 1)
+    # T.ADVANCES: "later" needs unbroken contact, "paper" counts every step with a foot on the target
+    over_breaks = task.advance == "paper"
+    broke = ~touch_target & (st["contact_run"] > 0)
+    st["broken"] = st.get("broken", np.zeros(task.n, bool)) | (broke if over_breaks else False)
+    st["contact_run"] = np.where(touch_target, st["contact_run"] + 1, st["contact_run"] if over_breaks else 0)
+    need = T.PAPER_CONTACT_FRAMES if over_breaks else T.CONTACT_STEPS_TO_ADVANCE
+    reached = touch_target & (st["contact_run"] >= need) & (tgt < N_STONES - 1)
+    st["advanced_after_break"] = reached & st["broken"]
+    st["broken"] &= ~reached
     near = np.hypot(*(ph["root"][:, :2] - centre).T) < T.TARGET_BONUS_RADIUS
     terms["target_bonus"] = np.where((tgt == N_STONES - 1) & near, T.TARGET_BONUS, 0.0)
     v = ph["qvel"][:, 0:3] if task.speed_penalty == "3d" else ph["qvel"][:, 0:2]  # T.SPEED_PENALTIES
@@ -114,20 +121,23 @@ def reward_reference(task, st, ph, actions):
     return np.stack([terms[k] for k in T.TERMS], axis=1), fell, truncated
 
 
-@pytest.mark.parametrize("level,behind,termination,step_point,speed,start",
-                         [(1, False, "allsteps", "com", "3d", "running"),
-                          (5, False, "frames", "ankle", "horizontal", "rest"),
-                          (5, True, "allsteps", "com", "3d", "rest")])
-def test_compiled_task_maths_match_the_numpy_rules(level, behind, termination, step_point, speed, start):
+@pytest.mark.parametrize("level,behind,termination,step_point,speed,start,advance",
+                         [(1, False, "allsteps", "com", "3d", "running", "later"),
+                          (5, False, "frames", "ankle", "horizontal", "rest", "later"),
+                          (5, True, "allsteps", "com", "3d", "rest", "later"),
+                          (1, False, "allsteps", "com", "3d", "rest", "paper")])
+def test_compiled_task_maths_match_the_numpy_rules(level, behind, termination, step_point, speed, start, advance):
     n = 24
     venv = HumanoidStonesVecEnv(n, seed=3, curriculum_level=level, stall_steps=60, observe_behind=behind,
-                                termination=termination, step_point=step_point, speed_penalty=speed, start=start)
+                                termination=termination, step_point=step_point, speed_penalty=speed, start=start,
+                                advance=advance)
     assert venv.observation_space.shape == ((T.OBS_DIM_BEHIND if behind else T.OBS_DIM),)
     venv.task.cell_probs = np.full((GRID, GRID), 1.0 / GRID ** 2) if level == 5 else None
     task, physics = venv.task, venv.physics
     venv.reset()
     rng = np.random.default_rng(0)
-    arrivals = falls = over_3d = 0
+    arrivals = falls = over_3d = advances = advances_after_break = 0
+    broken = np.zeros(n, bool)
     for step in range(250):
         actions = rng.uniform(-0.4, 0.4, (n, 21))
         if step % 50 == 0:  # a few rows near the end of their sequence or of the episode
@@ -138,10 +148,13 @@ def test_compiled_task_maths_match_the_numpy_rules(level, behind, termination, s
                 top = task.top[i, task.target[i]]
                 physics.qpos[i, 0:2], physics.qpos[i, 2] = top[:2], drop_height(venv.model) + top[2]
                 physics.qvel[i] = 0.0
+            # as if they had stood on their target before: the paper's count goes on after the drop's break
+            task.contact_run[5:8] = T.PAPER_CONTACT_FRAMES - 3
         physics.step(actions)
         task.steps += 1
-        st = {k: np.copy(getattr(task, k)) for k in FIELDS}
+        st = {k: np.copy(getattr(task, k)) for k in FIELDS} | {"broken": broken}
         ph = readings(task, physics)
+        target_before = task.target.copy()
         terms_ref, fell_ref, trunc_ref = reward_reference(task, st, ph, actions)
         obs_ref = observe_reference(task, st, ph)
         reward, terms, fell, truncated = task.reward(physics, actions)
@@ -153,19 +166,25 @@ def test_compiled_task_maths_match_the_numpy_rules(level, behind, termination, s
             np.testing.assert_array_equal(getattr(task, k), st[k], err_msg=k)
         np.testing.assert_array_equal(task.observe(physics), obs_ref)
         arrivals += int((terms[:, T.TERMS.index("step_bonus")] > 0).sum())
+        advances += int((task.target > target_before).sum())
+        advances_after_break += int(st["advanced_after_break"].sum())
+        broken = st["broken"]
         falls += int(fell.sum())
         # the 3d rule differs from the horizontal one where the vertical speed tips the sum over the limit
         over_3d += int(((np.linalg.norm(ph["qvel"][:, 0:3], axis=1) > T.SPEED_LIMIT)
                         & (np.linalg.norm(ph["qvel"][:, 0:2], axis=1) <= T.SPEED_LIMIT)).sum())
         for i in np.flatnonzero(fell | truncated):
             venv._reset_one(i)
+            broken[i] = False
         # the rows just reset, as the vec env observes them
         rows = np.flatnonzero(fell | truncated)
         if rows.size:
             full = observe_reference(task, {k: getattr(task, k) for k in FIELDS}, readings(task, physics))
             np.testing.assert_array_equal(task.observe(physics, rows), full[rows])
     # the comparison covered ends of episodes, step bonuses and speeds the two speed rules tell apart
-    assert falls > 10 and arrivals > 0 and over_3d > 0
+    assert falls > 10 and arrivals > 0 and over_3d > 0 and advances > 0
+    # and, for the paper's rule, targets that advanced on contact counted across a break (where "later" restarts)
+    assert (advances_after_break > 0) == (advance == "paper")
 
 
 def test_the_stone_behind_is_the_one_stood_on_then_the_one_just_touched():
@@ -274,6 +293,38 @@ def test_a_run_config_written_before_session_25_reads_its_old_task_rules(tmp_pat
             replace(preset("humanoid"), **{field: "sideways"})
         with pytest.raises(ValueError, match=field):  # a humanoid rule on another task
             replace(preset("pendulum"), **{field: dict(zip(fields, ("ankle", "horizontal", "rest")))[field]})
+
+
+def test_the_paper_target_rule_is_a_run_setting_that_reaches_the_env_and_old_configs_read_later(tmp_path):
+    """ADVANCES: every run before session 57 advanced its target after 2 steps of unbroken contact, so a config.json
+    without the field reads "later" and its env kwargs stay as they were; "paper" is recorded, reaches the trained
+    env and the single env a policy is evaluated on, and bad values are refused."""
+    import json
+    from dataclasses import asdict, replace
+
+    from chunkrl.envs import make_env
+    from chunkrl.experts.ppo import make_vec, preset, read_run_config
+
+    cfg = asdict(preset("humanoid"))
+    assert cfg["advance"] == "later"
+    for name, config, rule in (("old", {k: v for k, v in cfg.items() if k != "advance"}, "later"),
+                               ("paper", cfg | {"advance": "paper"}, "paper")):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "config.json").write_text(json.dumps({"kind": "ppo-expert", "config": config}))
+        got = read_run_config(tmp_path / name)
+        assert got.advance == rule
+        assert got.env_kwargs().get("advance", "later") == rule and ("advance" in got.env_kwargs()) == (rule != "later")
+        venv = make_vec(replace(got, n_envs=1))
+        assert venv.venv.task.advance == rule and venv.venv.task._advance_args() == (
+            (T.PAPER_CONTACT_FRAMES, True) if rule == "paper" else (T.CONTACT_STEPS_TO_ADVANCE, False))
+        venv.close()
+        assert make_env("humanoid", **got.env_kwargs()).unwrapped.task.advance == rule
+    with pytest.raises(ValueError, match="advance"):
+        replace(preset("humanoid"), advance="sometimes")
+    with pytest.raises(ValueError, match="advance"):
+        replace(preset("pendulum"), advance="paper")
+    with pytest.raises(ValueError, match="advance"):
+        HumanoidStonesVecEnv(1, advance="30")
 
 
 def test_the_running_start_is_allsteps_pose_with_its_noise_at_rest_on_stone_0():

@@ -33,6 +33,8 @@ TASK_RULES = (
     ("--speed-penalty", ("3d", "horizontal"), "SPEED_PENALTIES", "the speed the speed penalty measures",
      "sessions 1-24"),
     ("--start", ("running", "rest"), "STARTS", "the reset pose (running: ALLSTEPS's running start)", "sessions 1-24"),
+    ("--advance", ("later", "paper"), "ADVANCES", "when the target stone advances (later: after 2 steps of unbroken "
+     "contact, the later version)", "after 30 steps with a foot on it, the paper version"),
 )
 
 

@@ -185,6 +185,9 @@ class PPOExpertConfig:
     """Humanoid: what the speed penalty measures (task.py SPEED_PENALTIES); before session 25: "horizontal"."""
     start: str = "running"
     """Humanoid: how resets pose the body (task.py STARTS); before session 25: "rest"."""
+    advance: str = "later"
+    """Humanoid: when the target stone advances (task.py ADVANCES): "later", 2 steps of unbroken contact (every run
+    before session 57, so a config.json without the field reads it), or "paper", 30 steps with a foot on it."""
     landing_bonus: float = 0.0
     """Humanoid, training only: reward for landing the leading ankle well onto a step up of more
     than 0.3 m, ramped from the back edge to -0.10 m (envs/humanoid_stones/landing.py, why);
@@ -310,11 +313,12 @@ class PPOExpertConfig:
             raise ValueError(f"body must be one of {tuple(BODIES)}, got {self.body!r}")
         if self.task != "humanoid" and self.body != "allsteps":
             raise ValueError(f"body is a humanoid setting, not {self.task!r}'s")
-        from chunkrl.envs.humanoid_stones.task import SPEED_PENALTIES, STARTS, STEP_POINTS
+        from chunkrl.envs.humanoid_stones.task import ADVANCES, SPEED_PENALTIES, STARTS, STEP_POINTS
 
         for name, value, allowed, default in (("step_point", self.step_point, STEP_POINTS, "com"),
                                               ("speed_penalty", self.speed_penalty, SPEED_PENALTIES, "3d"),
-                                              ("start", self.start, STARTS, "running")):
+                                              ("start", self.start, STARTS, "running"),
+                                              ("advance", self.advance, ADVANCES, "later")):
             if value not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
             if self.task != "humanoid" and value != default:
@@ -326,7 +330,8 @@ class PPOExpertConfig:
             return {}
         return {"termination": self.termination, "body": self.body, "step_point": self.step_point,
                 "speed_penalty": self.speed_penalty, "start": self.start,
-                **({"observe_behind": True} if self.observe_behind else {})}
+                **({"observe_behind": True} if self.observe_behind else {}),
+                **({"advance": self.advance} if self.advance != "later" else {})}
 
     def sampling_config(self):
         from chunkrl.envs.humanoid_stones.curriculum import AdaptiveSamplingConfig
@@ -723,7 +728,7 @@ def make_vec(cfg: PPOExpertConfig, level: int = 0):
                                                body=cfg.body, step_point=cfg.step_point,
                                                speed_penalty=cfg.speed_penalty, start=cfg.start,
                                                landing=cfg.landing_config(), tilt_level=cfg.tilt_level,
-                                               end_stones=cfg.end_stones),
+                                               end_stones=cfg.end_stones, advance=cfg.advance),
                           info_keywords=("stones_reached",))
     from stable_baselines3.common.env_util import make_vec_env
 
@@ -884,7 +889,7 @@ RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_lev
                     "visited_failed_climbs",
                     "curriculum_ceiling", "curriculum_threshold", "climb_mix", "climb_reach", "termination", "body",
                     "step_point", "speed_penalty", "start", "landing_bonus", "tilt_level", "end_stones",
-                    "alarm_end", "alarm_end_ahead", "alarm_end_share", "alarm_critic")
+                    "alarm_end", "alarm_end_ahead", "alarm_end_share", "alarm_critic", "advance")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 
 

@@ -12,8 +12,9 @@ bonus, target bonus, speed, tall, posture, joints.
 
 Choices where the facts leave room (tested in tests/test_humanoid.py):
 * A target stone counts as reached after ``CONTACT_STEPS_TO_ADVANCE`` = 2 consecutive
-  control steps of foot contact with it (the later ALLSTEPS version; the paper used 30
-  frames).
+  control steps of foot contact with it (the later ALLSTEPS version; ``advance`` "later"), or
+  after 30 steps with a foot on it, not necessarily consecutive (the paper version; "paper",
+  task.py ADVANCES).
 * Progress is measured to the stone after the target, as the facts say.
 * "Tall" is the root height above the lowest foot, on ALLSTEPS's points (``termination``
   "allsteps", the default since session 23: the base's and the feet's centres of mass as
@@ -130,7 +131,8 @@ class HumanoidStonesEnv(gym.Env):
 
     def __init__(self, curriculum_level: int = MAX_LEVEL, render_mode: str | None = None,
                  model: mujoco.MjModel | None = None, observe_behind: bool = False, termination: str = "allsteps",
-                 body: str = BODY_DEFAULT, step_point: str = "com", speed_penalty: str = "3d", start: str = "running"):
+                 body: str = BODY_DEFAULT, step_point: str = "com", speed_penalty: str = "3d", start: str = "running",
+                 advance: str = "later"):
         xml = body_xml(body)  # checked even when ``model`` is given
         self.body = body
         self.model = model if model is not None else load_model(xml)
@@ -139,7 +141,7 @@ class HumanoidStonesEnv(gym.Env):
         self.physics = BatchPhysics(self.model, 1, threads=1)
         self.render_mode = render_mode
         self.task = StonesTask(self.model, 1, curriculum_level, observe_behind=observe_behind, termination=termination,
-                               step_point=step_point, speed_penalty=speed_penalty, start=start)
+                               step_point=step_point, speed_penalty=speed_penalty, start=start, advance=advance)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(self.model.nu,), dtype=np.float32)
         high = np.full(self.task.obs_dim, np.inf, np.float32)
         high[:OBS_ROBOT] = 5.0

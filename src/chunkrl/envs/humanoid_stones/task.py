@@ -34,6 +34,9 @@ OBS_DIM_BEHIND = OBS_DIM + 5
 target's (``observe_behind``). Last, not first as a fresh layout would put it, so a network
 trained on the 60 values widens by zero input columns and acts as before (ppo.widen_observation)."""
 CONTACT_STEPS_TO_ADVANCE = 2
+"""ADVANCES "later": control steps of unbroken foot contact with the target before it advances."""
+PAPER_CONTACT_FRAMES = 30
+"""ADVANCES "paper": control steps with a foot on the target, counted over breaks, before it advances."""
 STEP_BONUS = 50.0
 STEP_BONUS_SCALE = 0.25  # m
 TARGET_BONUS = 2.0
@@ -68,6 +71,16 @@ SPEED_PENALTIES = ("3d", "horizontal")
 "3d" (from session 25): the root's whole linear velocity, as ALLSTEPS's code
 (belinghy/SteppingStone walker3d_envs.py ``calc_base_reward``: the norm of ``body_vel``'s three
 components), so a fast climb or drop counts too; "horizontal" (sessions 1-24): its x, y part."""
+ADVANCES = ("later", "paper")
+"""When the target stone advances to the next (``StonesTask(advance=...)``; allsteps.md "Stones and curriculum").
+
+"later" (sessions 1-56): after CONTACT_STEPS_TO_ADVANCE = 2 consecutive control steps with a foot on the target, the
+later ALLSTEPS version's count; a break in contact restarts it. "paper": after PAPER_CONTACT_FRAMES = 30 control steps
+with a foot on the target's cover, the paper version's (belinghy/SteppingStone walker3d_envs.py: its
+``target_reached_count`` grows on every step with a foot on the cover and is zeroed only when the target advances, so
+the steps need not be consecutive). The paper's walker must dwell half a second on every stone, seeing it as the
+target and progress pulling towards the one stone after; the later one sees the stone it lands on vanish from the
+targets two steps after landing (session 15) and is pulled two stones ahead."""
 STARTS = ("running", "rest")
 """How a reset poses the body (``StonesTask(start=...)``).
 
@@ -188,7 +201,7 @@ def _observe(rows, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, tilt,
 @njit(cache=True)
 def _reward(actions, act_dof, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots, top, cell, target, last, contact_run,
             bonus_paid, prev_dist, since_progress, steps, stall_steps, cell_reached, cell_failed,
-            reward, terms, cause, truncated, allsteps_tall, step_com, speed_3d):
+            reward, terms, cause, truncated, allsteps_tall, step_com, speed_3d, advance_steps, advance_over_breaks):
     """Every row's reward terms (allsteps.md "Reward and termination", TERMS order) into ``terms``
     and their sum into ``reward``; advances the targets and counts arrivals and falls per cell.
     ``cause``: the FALL_CAUSES code of the rule that ended the row's episode, 0 if none. ``last``: each
@@ -220,8 +233,9 @@ def _reward(actions, act_dof, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots,
         if on_target and not bonus_paid[i]:
             step_bonus = STEP_BONUS * math.exp(-fd / STEP_BONUS_SCALE)
             bonus_paid[i] = True
-        contact_run[i] = contact_run[i] + 1 if on_target else 0
-        reached = on_target and contact_run[i] >= CONTACT_STEPS_TO_ADVANCE and k < last[i]
+        # ADVANCES: "later" counts unbroken contact, "paper" every step with a foot on the target
+        contact_run[i] = contact_run[i] + 1 if on_target else (contact_run[i] if advance_over_breaks else 0)
+        reached = on_target and contact_run[i] >= advance_steps and k < last[i]
         near = math.hypot(rx - cx, ry - cy) < TARGET_BONUS_RADIUS
         target_bonus = TARGET_BONUS if (k == last[i] and near) else 0.0
         v = math.hypot(state[i, qv0], state[i, qv0 + 1])
@@ -308,9 +322,11 @@ class StonesTask:
 
     def __init__(self, model: mujoco.MjModel, n: int, level: int, stall_steps: int | None = None,
                  observe_behind: bool = False, termination: str = "allsteps", step_point: str = "com",
-                 speed_penalty: str = "3d", start: str = "running", end_stones: tuple[int, int] | None = None):
+                 speed_penalty: str = "3d", start: str = "running", end_stones: tuple[int, int] | None = None,
+                 advance: str = "later"):
         for name, value, allowed in (("termination", termination, TERMINATIONS), ("step_point", step_point, STEP_POINTS),
-                                     ("speed_penalty", speed_penalty, SPEED_PENALTIES), ("start", start, STARTS)):
+                                     ("speed_penalty", speed_penalty, SPEED_PENALTIES), ("start", start, STARTS),
+                                     ("advance", advance, ADVANCES)):
             if value not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
         m = self.model = model
@@ -323,6 +339,8 @@ class StonesTask:
         """What the speed penalty measures (SPEED_PENALTIES)."""
         self.start = start
         """How a reset poses the body (STARTS)."""
+        self.advance = advance
+        """When the target advances (ADVANCES)."""
         self.end_stones = check_end_stones(end_stones)
         """Training aid, off (None) by default: each reset draws its layout's last stone uniformly from these two,
         inclusive, after the layout and the start pose (so a row's episode is the same up to there); the stones after
@@ -506,8 +524,13 @@ class StonesTask:
                 self.cell, self.target, self.last, self.contact_run, self.bonus_paid, self.prev_dist,
                 self.since_progress, self.steps, stall, self.cell_reached, self.cell_failed, reward, terms,
                 self.fall_cause, truncated,
-                self.termination == "allsteps", self.step_point == "com", self.speed_penalty == "3d")
+                self.termination == "allsteps", self.step_point == "com", self.speed_penalty == "3d",
+                *self._advance_args())
         return reward, terms, self.fall_cause > 0, truncated
+
+    def _advance_args(self) -> tuple[int, bool]:
+        """(steps of contact, counted over breaks) of the ADVANCES rule."""
+        return (PAPER_CONTACT_FRAMES, True) if self.advance == "paper" else (CONTACT_STEPS_TO_ADVANCE, False)
 
     # ---- snapshot of one row -----------------------------------------------------------------
     _FIELDS = ("level", "top", "tilt", "stone_yaw", "stone_pos", "stone_quat", "cell", "target", "last",

@@ -45,7 +45,7 @@ class HumanoidStonesVecEnv(VecEnv):
                  visited: VisitedStartsConfig | None = None, termination: str = "allsteps",
                  body: str = BODY_DEFAULT, step_point: str = "com", speed_penalty: str = "3d",
                  start: str = "running", landing: LandingBonusConfig | None = None, tilt_level: int = MAX_LEVEL,
-                 end_stones: tuple[int, int] | None = None):
+                 end_stones: tuple[int, int] | None = None, advance: str = "later"):
         if num_envs < 1 or threads < 1:
             raise ValueError("num_envs and threads must be >= 1")
         self.body = body
@@ -53,8 +53,8 @@ class HumanoidStonesVecEnv(VecEnv):
         self.physics = BatchPhysics(self.model, num_envs, threads)
         self._scratch = mujoco.MjData(self.model)  # resets are built here, then loaded into a row
         self.task = StonesTask(self.model, num_envs, curriculum_level, stall_steps, observe_behind, termination,
-                               step_point, speed_penalty, start, end_stones)
-        spaces = HumanoidStonesEnv(model=self.model, observe_behind=observe_behind, body=body)
+                               step_point, speed_penalty, start, end_stones, advance)
+        spaces = HumanoidStonesEnv(model=self.model, observe_behind=observe_behind, body=body, advance=advance)
         super().__init__(num_envs, spaces.observation_space, spaces.action_space)
         self._actions = np.zeros((num_envs, self.model.nu))
         self._next_seed = [seed + i * 1_000_003 for i in range(num_envs)]
