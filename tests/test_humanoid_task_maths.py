@@ -304,6 +304,7 @@ def test_the_paper_target_rule_is_a_run_setting_that_reaches_the_env_and_old_con
 
     from chunkrl.envs import make_env
     from chunkrl.experts.ppo import make_vec, preset, read_run_config
+    from chunkrl.runtime.build import policy_env_kwargs, policy_setting
 
     cfg = asdict(preset("humanoid"))
     assert cfg["advance"] == "later"
@@ -319,6 +320,14 @@ def test_the_paper_target_rule_is_a_run_setting_that_reaches_the_env_and_old_con
             (T.PAPER_CONTACT_FRAMES, True) if rule == "paper" else (T.CONTACT_STEPS_TO_ADVANCE, False))
         venv.close()
         assert make_env("humanoid", **got.env_kwargs()).unwrapped.task.advance == rule
+        assert policy_setting(tmp_path / name, "advance") == rule  # what evaluate and the learners build
+    # an exported bundle records its env: a paper-rule policy is evaluated on the paper's rule
+    for rule in ("later", "paper"):
+        bundle = tmp_path / f"bundle-{rule}"
+        bundle.mkdir()
+        env_kwargs = {"body": "allsteps", **({"advance": "paper"} if rule == "paper" else {})}
+        (bundle / "manifest.json").write_text(json.dumps({"obs_dim": T.OBS_DIM_BEHIND, "env_kwargs": env_kwargs}))
+        assert policy_env_kwargs("humanoid", bundle) == {"observe_behind": True, **env_kwargs}
     with pytest.raises(ValueError, match="advance"):
         replace(preset("humanoid"), advance="sometimes")
     with pytest.raises(ValueError, match="advance"):

@@ -69,25 +69,37 @@ def policy_env_kwargs(task: str | None, policy: Path | None) -> dict:
 
     kwargs = {"observe_behind": True} if policy_obs_dim(Path(policy)) == OBS_DIM_BEHIND else {}
     body = policy_body(Path(policy))
-    return {**kwargs, "body": body} if body is not None else kwargs
+    if body is not None:
+        kwargs["body"] = body
+    # the paper's target rule is another task version, so a policy trained on it walks on it; the other task rules
+    # (TASK_RULES: reward and reset details) stay the task's defaults unless given
+    if policy_setting(Path(policy), "advance") == "paper":
+        kwargs["advance"] = "paper"
+    return kwargs
 
 
 def policy_body(policy: Path) -> str | None:
-    """The humanoid body a policy was trained on, from the config.json of its directory (or of the
-    directory a model.zip lies in): a PPO expert run's ``body`` (a run configured before the
-    field: "v1", experts/ppo.py ``read_run_config``), or a chunk policy's expert's; for an exported
-    bundle, the body its manifest records. None when nothing says (the env's default body is used)."""
+    """The humanoid body a policy was trained on (``policy_setting`` "body"; a run configured before the field: "v1",
+    experts/ppo.py ``read_run_config``). None when nothing says (the env's default body is used)."""
+    return policy_setting(policy, "body")
+
+
+def policy_setting(policy: Path, name: str) -> str | None:
+    """A humanoid env setting (``body``, ``advance``) a policy was trained with, from the config.json of its
+    directory (or of the directory a model.zip lies in): a PPO expert run's field (read as experts/ppo.py
+    ``read_run_config`` reads old configs), or a chunk policy's expert's; for an exported bundle, what its manifest
+    records. None when nothing says."""
     folder = policy if policy.is_dir() else policy.parent
     if (folder / "manifest.json").is_file():
-        return json.loads((folder / "manifest.json").read_text()).get("env_kwargs", {}).get("body")
-    if (folder / "switch.json").is_file():  # a climb switch (experts/switch.py) walks on its base's body
+        return json.loads((folder / "manifest.json").read_text()).get("env_kwargs", {}).get(name)
+    if (folder / "switch.json").is_file():  # a climb switch (experts/switch.py) walks on its base's env
         from chunkrl.experts.switch import read_switch
 
-        return policy_body(read_switch(folder)[0])
+        return policy_setting(read_switch(folder)[0], name)
     if (folder / "offset.json").is_file():  # so does a climb offset (experts/climb_offset.py)
         from chunkrl.experts.climb_offset import read_offset
 
-        return policy_body(read_offset(folder)[0])
+        return policy_setting(read_offset(folder)[0], name)
     path = folder / "config.json"
     if not path.is_file():
         return None
@@ -98,10 +110,10 @@ def policy_body(policy: Path) -> str | None:
     if meta.get("kind") == "ppo-expert":
         from chunkrl.experts.ppo import read_run_config
 
-        return read_run_config(folder).body
+        return getattr(read_run_config(folder), name)
     expert = meta.get("expert")
     if expert and Path(expert).exists() and Path(expert).resolve() != folder.resolve():
-        return policy_body(Path(expert))
+        return policy_setting(Path(expert), name)
     return None
 
 
