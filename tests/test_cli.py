@@ -158,7 +158,6 @@ def test_evaluate_humanoid_without_policy_runs_the_shipped_expert(tmp_path):
 
 def test_render_humanoid_writes_an_mp4_and_a_filmstrip(tmp_path):
     import imageio.v2 as imageio
-    import numpy as np
 
     from chunkrl.cli import main
 

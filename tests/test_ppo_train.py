@@ -938,12 +938,15 @@ def test_a_climb_mix_or_adaptive_run_logs_the_passes_and_falls_per_pitch_bin(tmp
     assert "pitch_passed" not in rows[0] and all(len(r["pitch_passed"]) == 11 == len(r["pitch_failed"]) for r in rows[1:])
 
 
-def test_a_resume_may_switch_on_alarm_ends_and_the_log_counts_them(tmp_path):
+def test_a_resume_may_switch_alarm_ends_on_and_off_and_the_log_counts_them(tmp_path):
     """--alarm-end on --resume: recorded as a change, the run trains with the callback, and each roll-out's record
     counts the layouts ended at an alarm (a random 16-wide net reaches few stones: the count is only read back)."""
     from dataclasses import replace
 
-    from chunkrl.experts.ppo import preset, read_run_config, train_expert
+    import argparse
+
+    from chunkrl.cli import _number_or_off
+    from chunkrl.experts.ppo import OFF, preset, read_run_config, train_expert
 
     run = tmp_path / "run"
     cfg = replace(preset("humanoid"), hidden=(16,) * 5, n_envs=2, n_steps=64, batch_size=64, n_epochs=1,
@@ -958,3 +961,12 @@ def test_a_resume_may_switch_on_alarm_ends_and_the_log_counts_them(tmp_path):
     assert "alarm_ends" not in recs[0]
     assert {k: type(recs[1].get(k)) for k in ("alarm_ends", "alarm_over", "alarm_to_limit", "alarm_steps_up")} \
         == dict.fromkeys(("alarm_ends", "alarm_over", "alarm_to_limit", "alarm_steps_up"), int)
+    # and a later resume switches them off again (None would mean "not given"); "off" reaches it from the CLI
+    train_expert(cfg, run, resume=True, progress=False, total_timesteps=384, alarm_end=OFF, alarm_critic=OFF)
+    assert read_run_config(run).alarm_end is None
+    assert json.loads((run / "config.json").read_text())["changed"][-1]["alarm_end"] == [1e9, None]
+    recs = [json.loads(x) for x in (run / "train_log.jsonl").read_text().splitlines()]
+    assert "alarm_ends" not in recs[-1]
+    assert _number_or_off("off") == OFF and _number_or_off("150") == 150.0
+    with pytest.raises(argparse.ArgumentTypeError, match="a number or 'off'"):
+        _number_or_off("low")

@@ -62,11 +62,23 @@ def _task_rules(args) -> dict:
     return given
 
 
+def _number_or_off(text: str):
+    """A float, or "off" (experts/ppo.py OFF: a resume switches the setting off)."""
+    from chunkrl.experts.ppo import OFF
+
+    if text == OFF:
+        return OFF
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or {OFF!r}, got {text!r}") from None
+
+
 def cmd_train_expert(args) -> int:
     from dataclasses import replace
 
     from chunkrl.envs import task_spec
-    from chunkrl.experts.ppo import preset, train_expert
+    from chunkrl.experts.ppo import OFF, preset, train_expert
 
     task_spec(args.task)
     cfg = preset(args.task)
@@ -93,7 +105,8 @@ def cmd_train_expert(args) -> int:
                        climb_reach=args.climb_reach, body=args.body, landing_bonus=args.landing_bonus,
                        tilt_level=args.tilt_level, end_stones=tuple(args.end_stones) if args.end_stones else None,
                        alarm_end=args.alarm_end, alarm_end_ahead=args.alarm_end_ahead,
-                       alarm_end_share=args.alarm_end_share, alarm_critic=args.alarm_critic,
+                       alarm_end_share=args.alarm_end_share,
+                       alarm_critic=OFF if args.alarm_end == OFF and args.alarm_critic is None else args.alarm_critic,
                        **{_rule_dest(flag): getattr(args, _rule_dest(flag)) for flag, *_ in TASK_RULES})
     e = ref["expert"]
     print(f"expert {args.task}: mean {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "
@@ -587,10 +600,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="humanoid, training only: each layout ends at a stone drawn uniformly from LOW..HIGH "
                         "(inclusive; default: the task's 40 stones), so the walk learns to stop on its last stone; "
                         "on --resume, recorded as a change")
-    t.add_argument("--alarm-end", type=float, metavar="V",
+    t.add_argument("--alarm-end", type=_number_or_off, metavar="V",
                    help="humanoid, training only: at an arrival where the critic's V_o is below V, end the layout "
                         "there (--alarm-end-ahead), as a walk is told at its alarm (default: off); on --resume, "
-                        "recorded as a change")
+                        "recorded as a change, and 'off' switches it (and its --alarm-critic) off")
     t.add_argument("--alarm-end-ahead", type=int, choices=[0, 1],
                    help="with --alarm-end: end the layout on the stone arrived on (0, default) or the next (1); "
                         "on --resume, recorded as a change")

@@ -891,6 +891,9 @@ RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_lev
                     "step_point", "speed_penalty", "start", "landing_bonus", "tilt_level", "end_stones",
                     "alarm_end", "alarm_end_ahead", "alarm_end_share", "alarm_critic", "advance")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
+OFF = "off"
+"""``train_expert``'s override that switches an optional setting (``alarm_end``, ``alarm_critic``) back off on a
+resume: an override given as None means "not given", so None cannot say it."""
 
 
 def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress: bool = True,
@@ -910,7 +913,8 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
     from chunkrl.experts.mirror_ppo import MirrorPPO
 
     out = Path(out)
-    given = {k: v for k, v in {"total_timesteps": total_timesteps, **overrides}.items() if v is not None}
+    given = {k: None if isinstance(v, str) and v == OFF else v
+             for k, v in {"total_timesteps": total_timesteps, **overrides}.items() if v is not None}
 
     def with_given(c: PPOExpertConfig) -> PPOExpertConfig:
         try:
