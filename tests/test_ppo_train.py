@@ -962,7 +962,7 @@ def test_a_resume_may_switch_alarm_ends_on_and_off_and_the_log_counts_them(tmp_p
     assert {k: type(recs[1].get(k)) for k in ("alarm_ends", "alarm_over", "alarm_to_limit", "alarm_steps_up")} \
         == dict.fromkeys(("alarm_ends", "alarm_over", "alarm_to_limit", "alarm_steps_up"), int)
     # and a later resume switches them off again (None would mean "not given"); "off" reaches it from the CLI
-    train_expert(cfg, run, resume=True, progress=False, total_timesteps=384, alarm_end=OFF, alarm_critic=OFF)
+    train_expert(cfg, run, resume=True, progress=False, total_timesteps=384, alarm_end=OFF)
     assert read_run_config(run).alarm_end is None
     assert json.loads((run / "config.json").read_text())["changed"][-1]["alarm_end"] == [1e9, None]
     recs = [json.loads(x) for x in (run / "train_log.jsonl").read_text().splitlines()]

@@ -78,7 +78,7 @@ def cmd_train_expert(args) -> int:
     from dataclasses import replace
 
     from chunkrl.envs import task_spec
-    from chunkrl.experts.ppo import OFF, preset, train_expert
+    from chunkrl.experts.ppo import preset, train_expert
 
     task_spec(args.task)
     cfg = preset(args.task)
@@ -105,8 +105,7 @@ def cmd_train_expert(args) -> int:
                        climb_reach=args.climb_reach, body=args.body, landing_bonus=args.landing_bonus,
                        tilt_level=args.tilt_level, end_stones=tuple(args.end_stones) if args.end_stones else None,
                        alarm_end=args.alarm_end, alarm_end_ahead=args.alarm_end_ahead,
-                       alarm_end_share=args.alarm_end_share,
-                       alarm_critic=OFF if args.alarm_end == OFF and args.alarm_critic is None else args.alarm_critic,
+                       alarm_end_share=args.alarm_end_share, alarm_critic=args.alarm_critic,
                        **{_rule_dest(flag): getattr(args, _rule_dest(flag)) for flag, *_ in TASK_RULES})
     e = ref["expert"]
     print(f"expert {args.task}: mean {e['mean']:.1f} +- {e['stderr']:.1f} (std {e['std']:.1f}) over "

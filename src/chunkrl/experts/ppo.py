@@ -892,8 +892,8 @@ RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_lev
                     "alarm_end", "alarm_end_ahead", "alarm_end_share", "alarm_critic", "advance")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 OFF = "off"
-"""``train_expert``'s override that switches an optional setting (``alarm_end``, ``alarm_critic``) back off on a
-resume: an override given as None means "not given", so None cannot say it."""
+"""``train_expert``'s override that switches an optional setting (``alarm_end``, and with it ``alarm_critic``) back off
+on a resume: an override given as None means "not given", so None cannot say it."""
 
 
 def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress: bool = True,
@@ -915,6 +915,8 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
     out = Path(out)
     given = {k: None if isinstance(v, str) and v == OFF else v
              for k, v in {"total_timesteps": total_timesteps, **overrides}.items() if v is not None}
+    if "alarm_end" in given and given["alarm_end"] is None:
+        given.setdefault("alarm_critic", None)  # the critic only decides alarm ends: it goes off with them
 
     def with_given(c: PPOExpertConfig) -> PPOExpertConfig:
         try:
