@@ -59,6 +59,10 @@ def test_the_target_stops_on_the_last_stone_and_standing_there_is_no_stall():
         on_last += touching & ~done
         paid += [info["reward_terms"]["target_bonus"] for info in infos]
         assert (env.task.since_progress[touching & ~done] == 0).all()
+        # stood on, the last stone counts as reached, though the target never advances past it
+        for i in np.flatnonzero(~done):
+            assert infos[i]["stones_reached"] == (3 if env.task.bonus_paid[i] and env.task.target[i] == 3
+                                                  else env.task.target[i] - 1)
     assert (on_last > 0).all()
     assert (paid > 0).all()  # the target bonus, which a layout pays only on its last stone
     assert on_last.max() > 5  # standing on it: the stall counter did not grow
@@ -127,6 +131,8 @@ def test_a_layout_ended_mid_walk_holds_its_stone_with_no_progress_jump(ahead):
     for t in range(300):
         obs, _, done, infos = env.step(mean_action(walker, obs))
         progress.append(infos[0]["reward_terms"]["progress"])
+        if t == 0:  # the stone arrived on stays reached, whichever stone the layout now ends at
+            assert [infos[i]["stones_reached"] for i in rows] == [1, 1]
         paid += [infos[i]["reward_terms"]["step_bonus"] for i in rows]
         if done[rows].any():
             break
@@ -142,6 +148,23 @@ def test_a_layout_ended_mid_walk_holds_its_stone_with_no_progress_jump(ahead):
         env.task.end_layout(env.physics, np.array([1]), env.task.target[[1]] + 1)  # beyond the target
     with pytest.raises(ValueError, match="ahead"):
         env.end_layout([1], 2)
+
+
+def test_a_layout_ended_at_a_target_already_touched_passes_the_stone_before_it():
+    """The pass a target's advance would have counted for the stone before it (curriculum.py "pass"), counted when an
+    end makes that target a last stone, which never advances; nothing for a row ended back on the stone it stands
+    on (passed at its arrival) or at a target not touched yet (its first touch counts it, as on any last stone)."""
+    env = batch(5)
+    env.reset()
+    task = env.task
+    task.target[:] = 5
+    task.bonus_paid[:] = [True, True, False, False]
+    assert (task.cell[:, 4] >= 0).all()  # drawn stones
+    expected = task.cell_reached.copy()
+    np.add.at(expected, task.cell[[0], 4], 1)
+    task.end_layout(env.physics, np.array([0, 1, 2]), np.array([5, 4, 5]))
+    np.testing.assert_array_equal(task.cell_reached, expected)
+    assert task.stones_reached().tolist() == [5, 4, 4, 4]
 
 
 def fake_model(policy, env):

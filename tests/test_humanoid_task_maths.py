@@ -16,7 +16,7 @@ from chunkrl.envs.humanoid_stones.physics import SENSOR_FEET_COM, SENSOR_FEET_PO
 from chunkrl.envs.humanoid_stones.stones import GRID, N_STONES
 from chunkrl.envs.humanoid_stones.vec_env import HumanoidStonesVecEnv
 
-FIELDS = ("top", "tilt", "cell", "target", "contact_run", "bonus_paid", "prev_dist", "since_progress", "steps",
+FIELDS = ("top", "tilt", "cell", "target", "last", "contact_run", "bonus_paid", "prev_dist", "since_progress", "steps",
           "cell_reached", "cell_failed")
 
 
@@ -53,9 +53,10 @@ def observe_reference(task, st, ph):
     robot = np.concatenate([ph["height"][:, None], vel, ph["ang"][:, :2], ph["scaled"],
                             0.1 * ph["qvel"][:, task.vadr], ph["touch"].astype(float)], axis=1)
     parts = [np.clip(robot, -5.0, 5.0)]
-    stones = [np.minimum(st["target"] + k, N_STONES - 1) for k in range(T.OBS_TARGETS)]
+    tk = np.minimum(st["target"], st["last"])  # a layout that ends holds its target on the last stone
+    stones = [np.minimum(tk + k, st["last"]) for k in range(T.OBS_TARGETS)]
     if task.observe_behind:  # the later version's extra stone, appended
-        stones.append(st["target"] - 1)
+        stones.append(tk - 1)
     for i in stones:
         d = st["top"][rows, i] - ph["root"]
         dist = np.hypot(d[:, 0], d[:, 1])
@@ -70,7 +71,8 @@ def reward_reference(task, st, ph, actions):
     rows = np.arange(task.n)
     tgt = st["target"]
     touch_target = ph["counts"][rows, :, tgt % task.n_slots].any(axis=1)
-    nxt = lambda k: np.minimum(k + 1, N_STONES - 1)
+    last = st["last"]
+    nxt = lambda k: np.minimum(k + 1, last)
     dist = np.hypot(*(st["top"][rows, nxt(tgt), :2] - ph["root"][:, :2]).T)
     terms = {"progress": (st["prev_dist"] - dist) / T.DT}
     qdot = ph["qvel"][:, task.model.jnt_dofadr[task.model.actuator_trnid[:, 0]]]  # the joint each actuator drives
@@ -82,17 +84,21 @@ def reward_reference(task, st, ph, actions):
     pay = touch_target & ~st["bonus_paid"]
     terms["step_bonus"] = np.where(pay, T.STEP_BONUS * np.exp(-fd / T.STEP_BONUS_SCALE), 0.0)
     st["bonus_paid"] |= pay
+    # nothing comes after the last stone to pass it: its first touch passes the stone before
+    st["last_touched"] = pay & (tgt == last)
+    c = st["cell"][rows, tgt - 1]
+    np.add.at(st["cell_reached"], c[st["last_touched"] & (c >= 0)], 1)
     # T.ADVANCES: "later" needs unbroken contact, "paper" counts every step with a foot on the target
     over_breaks = task.advance == "paper"
     broke = ~touch_target & (st["contact_run"] > 0)
     st["broken"] = st.get("broken", np.zeros(task.n, bool)) | (broke if over_breaks else False)
     st["contact_run"] = np.where(touch_target, st["contact_run"] + 1, st["contact_run"] if over_breaks else 0)
     need = T.PAPER_CONTACT_FRAMES if over_breaks else T.CONTACT_STEPS_TO_ADVANCE
-    reached = touch_target & (st["contact_run"] >= need) & (tgt < N_STONES - 1)
+    reached = touch_target & (st["contact_run"] >= need) & (tgt < last)
     st["advanced_after_break"] = reached & st["broken"]
     st["broken"] &= ~reached
     near = np.hypot(*(ph["root"][:, :2] - centre).T) < T.TARGET_BONUS_RADIUS
-    terms["target_bonus"] = np.where((tgt == N_STONES - 1) & near, T.TARGET_BONUS, 0.0)
+    terms["target_bonus"] = np.where((tgt == last) & near, T.TARGET_BONUS, 0.0)
     v = ph["qvel"][:, 0:3] if task.speed_penalty == "3d" else ph["qvel"][:, 0:2]  # T.SPEED_PENALTIES
     terms["speed"] = -np.maximum(np.linalg.norm(v, axis=1) - T.SPEED_LIMIT, 0.0)
     floor = np.minimum(st["top"][rows, tgt - 1, 2], st["top"][rows, tgt, 2]) + T.FELL_MARGIN
@@ -109,14 +115,18 @@ def reward_reference(task, st, ph, actions):
     st["bonus_paid"] &= ~reached
     after = np.hypot(*(st["top"][rows, nxt(st["target"]), :2] - ph["root"][:, :2]).T)
     st["prev_dist"] = np.where(reached, after, dist)
-    st["since_progress"] = np.where(reached, 0, st["since_progress"] + 1)
+    # standing on the last stone is the walk's end, not a stall
+    st["since_progress"] = np.where(reached | ((tgt == last) & touch_target), 0, st["since_progress"] + 1)
     if task.stall_steps is not None:
         fell = fell | (st["since_progress"] >= task.stall_steps)
     c = st["cell"][rows, np.maximum(st["target"] - 2, 0)]  # reaching k passes k - 1
     np.add.at(st["cell_reached"], c[reached & (st["target"] >= 2) & (c >= 0)], 1)
-    for back in (0, 1):  # a fall fails the target and the stone stood on
+    # a fall fails the target and the stone stood on, but for a last stone touched (the one before it is passed)
+    on_last = (st["target"] == last) & st["bonus_paid"]
+    st["fell_on_last"] = fell & on_last
+    for back in (0, 1):
         c = st["cell"][rows, np.maximum(st["target"] - back, 0)]
-        np.add.at(st["cell_failed"], c[fell & (st["target"] >= back) & (c >= 0)], 1)
+        np.add.at(st["cell_failed"], c[fell & (st["target"] >= back) & (c >= 0) & ~(on_last & (back == 1))], 1)
     truncated = ~fell & (st["steps"] >= T.MAX_STEPS)
     return np.stack([terms[k] for k in T.TERMS], axis=1), fell, truncated
 
@@ -136,15 +146,16 @@ def test_compiled_task_maths_match_the_numpy_rules(level, behind, termination, s
     task, physics = venv.task, venv.physics
     venv.reset()
     rng = np.random.default_rng(0)
-    arrivals = falls = over_3d = advances = advances_after_break = 0
+    arrivals = falls = over_3d = advances = advances_after_break = last_touches = falls_on_last = 0
     broken = np.zeros(n, bool)
     for step in range(250):
         actions = rng.uniform(-0.4, 0.4, (n, 21))
         if step % 50 == 0:  # a few rows near the end of their sequence or of the episode
-            task.target[:3] = N_STONES - 1 - np.arange(3) % 2
+            task.target[:3], task.last[:3] = N_STONES - 1 - np.arange(3) % 2, N_STONES - 1
             task.steps[3:5] = T.MAX_STEPS - 1
         if step % 50 == 25:  # a few rows dropped onto their target: arrivals and step bonuses
-            for i in range(5, 8):
+            task.end_layout(physics, np.array([0]), task.target[:1].copy())  # row 0's layout ends at its target
+            for i in (0, 5, 6, 7):  # row 0 onto that last stone
                 top = task.top[i, task.target[i]]
                 physics.qpos[i, 0:2], physics.qpos[i, 2] = top[:2], drop_height(venv.model) + top[2]
                 physics.qvel[i] = 0.0
@@ -168,6 +179,8 @@ def test_compiled_task_maths_match_the_numpy_rules(level, behind, termination, s
         arrivals += int((terms[:, T.TERMS.index("step_bonus")] > 0).sum())
         advances += int((task.target > target_before).sum())
         advances_after_break += int(st["advanced_after_break"].sum())
+        last_touches += int(st["last_touched"].sum())
+        falls_on_last += int(st["fell_on_last"].sum())
         broken = st["broken"]
         falls += int(fell.sum())
         # the 3d rule differs from the horizontal one where the vertical speed tips the sum over the limit
@@ -183,6 +196,8 @@ def test_compiled_task_maths_match_the_numpy_rules(level, behind, termination, s
             np.testing.assert_array_equal(task.observe(physics, rows), full[rows])
     # the comparison covered ends of episodes, step bonuses and speeds the two speed rules tell apart
     assert falls > 10 and arrivals > 0 and over_3d > 0 and advances > 0
+    # and last stones touched, then fallen from (each passes the stone before it, which the fall then leaves alone)
+    assert last_touches > 0 and falls_on_last > 0, (last_touches, falls_on_last)
     # and, for the paper's rule, targets that advanced on contact counted across a break (where "later" restarts)
     assert (advances_after_break > 0) == (advance == "paper")
 

@@ -233,6 +233,9 @@ def _reward(actions, act_dof, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots,
         if on_target and not bonus_paid[i]:
             step_bonus = STEP_BONUS * math.exp(-fd / STEP_BONUS_SCALE)
             bonus_paid[i] = True
+            # the last stone has no stone after it to pass it: touching it passes the one before it now
+            if k == last[i] and k >= 1 and cell[i, k - 1] >= 0:
+                cell_reached[cell[i, k - 1]] += 1
         # ADVANCES: "later" counts unbroken contact, "paper" every step with a foot on the target
         contact_run[i] = contact_run[i] + 1 if on_target else (contact_run[i] if advance_over_breaks else 0)
         reached = on_target and contact_run[i] >= advance_steps and k < last[i]
@@ -279,12 +282,13 @@ def _reward(actions, act_dof, state, sens, qv0, qadr, vadr, lo, hi, c0, n_slots,
         if stall_steps >= 0 and since_progress[i] >= stall_steps and not down:
             down, code = True, 3  # the stall time-out ends like a fall, no extra penalty
         # outcomes per cell: a fall fails both stones in flight, the one the episode was going
-        # for and the one it stood on (not yet passed); curriculum.py, "pass"
+        # for and the one it stood on (not yet passed); curriculum.py, "pass". On a last stone
+        # touched, the one before is passed already (above): the fall fails the last alone.
         if down:
             k = target[i]
             if cell[i, k] >= 0:
                 cell_failed[cell[i, k]] += 1
-            if k >= 1 and cell[i, k - 1] >= 0:
+            if k >= 1 and cell[i, k - 1] >= 0 and not (k == last[i] and bonus_paid[i]):
                 cell_failed[cell[i, k - 1]] += 1
         cause[i] = code
         truncated[i] = not down and steps[i] >= MAX_STEPS
@@ -504,12 +508,22 @@ class StonesTask:
         if bad:
             raise ValueError(f"stones must be ({len(rows)},), each the row's target or the stone before it, in "
                              f"1..its layout's last; got {stones.tolist()} for targets {k.tolist()}")
+        # a target touched already that becomes the last stone passes the stone before it now, as in _reward
+        touched = rows[(stones == k) & self.bonus_paid[rows]]
+        c = self.cell[touched, self.target[touched] - 1]
+        np.add.at(self.cell_reached, c[c >= 0], 1)
         back = rows[stones < k]
         self.target[back], self.bonus_paid[back] = stones[stones < k], True
         self.last[rows], self.since_progress[rows] = stones, 0
         root = physics.sensordata[rows][:, SENSOR_ROOT_POS]  # as _reward reads it
         d = self.top[rows, stones, :2] - root[:, :2]
         self.prev_dist[rows] = np.hypot(d[:, 0], d[:, 1])
+
+    def stones_reached(self) -> np.ndarray:
+        """(N,) the stones each row's walk has reached: the ones its target has advanced past (target - 1), and a
+        last stone once touched (nothing after it to advance to). So an end on the stone stood on (``end_layout``,
+        its step bonus counted as paid), which moves the target back onto it, keeps the count."""
+        return self.target - 1 + ((self.target == self.last) & self.bonus_paid)
 
     def reward(self, physics: BatchPhysics, actions: np.ndarray):
         """Reward terms after a control step; advances targets and counts cell outcomes.

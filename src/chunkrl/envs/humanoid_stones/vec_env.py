@@ -104,7 +104,7 @@ class HumanoidStonesVecEnv(VecEnv):
         arrived = np.flatnonzero((self.task.target != target) & ~dones) if track else None
         if self.visited is not None:  # after step_outputs: the stone slots already moved for the new target
             self.visited.offer(self.physics, self.task, arrived)
-        infos = _infos(terms.T.tolist(), (self.task.target - 1).tolist())
+        infos = _infos(terms.T.tolist(), self.task.stones_reached().tolist())
         if self.landing is not None and len(arrived):  # before the resets: the rows still hold the landings
             bonus = self.landing(self.task, self.physics, arrived, target[arrived])
             reward[arrived] += bonus
