@@ -97,6 +97,44 @@ def test_a_resume_may_raise_the_curriculum_floor(tmp_path):
             replace(cfg, curriculum_floor=bad)
 
 
+def test_a_resume_may_reset_the_curriculum_level_once(tmp_path, train_expert_overrides):
+    """--reset-level on --resume: recorded, the envs train at that level from the first roll-out on (below the level
+    the run had reached), a later resume goes on from where the curriculum is rather than resetting again, a new run
+    refuses it, and a level outside floor..ceiling is refused."""
+    from dataclasses import replace
+
+    import pytest
+
+    from chunkrl.errors import ChunkRLError
+    from chunkrl.experts.ppo import preset, read_run_config, train_expert
+
+    run = tmp_path / "run"
+    cfg = replace(preset("humanoid"), hidden=(16,) * 5, n_envs=2, n_steps=64, batch_size=64, n_epochs=1,
+                  total_timesteps=128, checkpoint_every=128, eval_episodes=1, progress_eval_every=0, bf16_trunks=False)
+    with pytest.raises(ChunkRLError, match="resumed run"):
+        train_expert(cfg, run, progress=False, curriculum_reset=1)
+    assert not run.exists()
+    train_expert(cfg, run, progress=False, curriculum_floor=4)
+    train_expert(cfg, run, resume=True, progress=False, total_timesteps=256, curriculum_floor=0, curriculum_reset=1)
+    assert read_run_config(run).curriculum_reset == 1
+    change = json.loads((run / "config.json").read_text())["changed"][-1]
+    assert change["curriculum_reset"] == [None, 1] and change["curriculum_floor"] == [4, 0]
+    assert json.loads((run / "curriculum.json").read_text())["level"] == 1
+    (run / "curriculum.json").write_text(json.dumps({"level": 3, "timesteps": 256}))  # as if the curriculum climbed
+    train_expert(cfg, run, resume=True, progress=False, total_timesteps=384)
+    assert "curriculum_reset" not in json.loads((run / "config.json").read_text())["changed"][-1]
+    levels = [json.loads(x)["curriculum_level"] for x in (run / "train_log.jsonl").read_text().splitlines()]
+    assert levels == [4, 1, 3]  # one roll-out per segment
+    for bad in ({"curriculum_reset": 6}, {"curriculum_reset": 1, "curriculum_floor": 2}):
+        with pytest.raises(ValueError, match="curriculum_reset"):
+            replace(cfg, **bad)
+    with pytest.raises(ValueError, match="curriculum_reset"):
+        replace(preset("pendulum"), curriculum_reset=0)
+    got = train_expert_overrides(["train-expert", "--task", "humanoid", "--out", "unused", "--resume",
+                                  "--reset-level", "1"])
+    assert got["curriculum_reset"] == 1
+
+
 def test_a_resume_may_hold_the_run_at_a_lower_level_without_adaptive_sampling(tmp_path):
     """--curriculum-floor 2 --curriculum-ceiling 2 --no-adaptive-sampling on --resume of a run at
     level 4: recorded, the envs train at level 2 from the first roll-out on, and the callback does

@@ -97,7 +97,8 @@ def cmd_train_expert(args) -> int:
                        gae_lambda=args.gae_lambda,
                        observe_behind=True if args.observe_behind else None,
                        learning_rate=args.learning_rate, lr_min=args.lr_min,
-                       action_std_reset=args.reset_action_std, visited_starts=args.visited_starts,
+                       action_std_reset=args.reset_action_std, curriculum_reset=args.reset_level,
+                       visited_starts=args.visited_starts,
                        visited_min_target=args.visited_min_target,
                        visited_failed_climbs=args.visited_failed_climbs,
                        curriculum_ceiling=args.curriculum_ceiling,
@@ -580,6 +581,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--curriculum-threshold", type=float, metavar="R",
                    help="humanoid: the mean training return above which the curriculum steps up (default "
                         "2500; ALLSTEPS: 1000); on --resume, recorded as a change")
+    t.add_argument("--reset-level", type=int, metavar="L",
+                   help="humanoid, on --resume: set the curriculum level to L once, from where the curriculum "
+                        "goes on (a fork of a changed task starting over at an easy level); recorded as a change")
     t.add_argument("--climb-mix", type=float, metavar="F",
                    help="humanoid: share of stones whose pitch is drawn from the steps up steeper than the "
                         "curriculum level reaches (default 0; no effect at level 5, which draws every pitch bin "

@@ -86,6 +86,11 @@ class PPOExpertConfig:
     tall bonus), long before the walk was robust, and from 81.6M the floor held it at level 5, where
     it falls within ~4 drawn stones; at 126.6M it fell in 55 % of 1000-step level-1 episodes
     (yaw, pitch, tilts within one bin of flat) and never at level 0."""
+    curriculum_reset: int | None = None
+    """Resumed humanoid runs only: set the curriculum level to this once, at the resume that changes it
+    (``--reset-level``), then the curriculum goes on from there (clamped to floor..ceiling as always). Why: a fork
+    that changes the task (session 57's paper target rule) starts over at an easy level, and before this field its
+    level was set by editing curriculum.json by hand, which config.json's "changed" did not record."""
     normalize_reward: bool = False
     """Train on rewards divided by the running std of the discounted return (SB3 VecNormalize,
     no observation normalisation). The critic then learns V / scale; ``value_scale.json`` holds
@@ -261,6 +266,12 @@ class PPOExpertConfig:
             raise ValueError("curriculum_ceiling needs the humanoid's curriculum (curriculum=True)")
         if not self.curriculum_threshold > 0:
             raise ValueError(f"curriculum_threshold must be > 0, got {self.curriculum_threshold}")
+        if self.curriculum_reset is not None:
+            if not self.curriculum:
+                raise ValueError("curriculum_reset needs the humanoid's curriculum (curriculum=True)")
+            if not self.curriculum_floor <= self.curriculum_reset <= self.curriculum_ceiling:
+                raise ValueError(f"curriculum_reset must be in curriculum_floor..curriculum_ceiling "
+                                 f"({self.curriculum_floor}..{self.curriculum_ceiling}), got {self.curriculum_reset}")
         if not 0 < self.mirror_fraction <= 1:
             raise ValueError(f"mirror_fraction must be in (0, 1], got {self.mirror_fraction}")
         if not (self.learning_rate > 0 and 0 <= self.lr_min <= self.learning_rate):
@@ -889,7 +900,8 @@ RESUME_OVERRIDES = ("total_timesteps", "progress_eval_every", "progress_eval_lev
                     "visited_failed_climbs",
                     "curriculum_ceiling", "curriculum_threshold", "climb_mix", "climb_reach", "termination", "body",
                     "step_point", "speed_penalty", "start", "landing_bonus", "tilt_level", "end_stones",
-                    "alarm_end", "alarm_end_ahead", "alarm_end_share", "alarm_critic", "advance")
+                    "alarm_end", "alarm_end_ahead", "alarm_end_share", "alarm_critic", "advance",
+                    "curriculum_reset")
 """Settings a resumed run may change (each change is recorded in its config.json)."""
 OFF = "off"
 """``train_expert``'s override that switches an optional setting (``alarm_end``, and with it ``alarm_critic``) back off
@@ -927,6 +939,8 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
     cfg = with_given(cfg)  # checked before a run directory is made
     if cfg.action_std_reset is not None and not (resume and (out / "config.json").is_file()):
         raise ChunkRLError("--reset-action-std is for a resumed run; a new run starts at log_std_init")
+    if cfg.curriculum_reset is not None and not (resume and (out / "config.json").is_file()):
+        raise ChunkRLError("--reset-level is for a resumed run; a new run starts at its curriculum floor")
     resuming = prepare_out(out, resume)
     changes = {}
     if resuming:
@@ -938,6 +952,8 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
     level = 0
     if cfg.curriculum and (out / "curriculum.json").is_file():
         level = int(json.loads((out / "curriculum.json").read_text())["level"])
+    if "curriculum_reset" in changes:  # once, as action_std_reset: a later resume finds it saved
+        level = cfg.curriculum_reset
     if cfg.curriculum:
         level = min(max(level, cfg.curriculum_floor), cfg.curriculum_ceiling)
     venv = make_vec(cfg, level)
