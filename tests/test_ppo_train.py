@@ -99,8 +99,8 @@ def test_a_resume_may_raise_the_curriculum_floor(tmp_path):
 
 def test_a_resume_may_reset_the_curriculum_level_once(tmp_path, train_expert_overrides):
     """--reset-level on --resume: recorded, the envs train at that level from the first roll-out on (below the level
-    the run had reached), a later resume goes on from where the curriculum is rather than resetting again, a new run
-    refuses it, and a level outside floor..ceiling is refused."""
+    the run had reached), a later resume goes on from where the curriculum is rather than resetting again (and may
+    raise the floor above it), a new run refuses it, and a level outside 0..5 is refused."""
     from dataclasses import replace
 
     import pytest
@@ -125,9 +125,12 @@ def test_a_resume_may_reset_the_curriculum_level_once(tmp_path, train_expert_ove
     assert "curriculum_reset" not in json.loads((run / "config.json").read_text())["changed"][-1]
     levels = [json.loads(x)["curriculum_level"] for x in (run / "train_log.jsonl").read_text().splitlines()]
     assert levels == [4, 1, 3]  # one roll-out per segment
-    for bad in ({"curriculum_reset": 6}, {"curriculum_reset": 1, "curriculum_floor": 2}):
+    for bad in (-1, 6):
         with pytest.raises(ValueError, match="curriculum_reset"):
-            replace(cfg, **bad)
+            replace(cfg, curriculum_reset=bad)
+    # the saved reset does not bind later resumes: a floor above it applies, as to any level
+    train_expert(cfg, run, resume=True, progress=False, total_timesteps=512, curriculum_floor=4)
+    assert json.loads((run / "curriculum.json").read_text())["level"] == 4
     with pytest.raises(ValueError, match="curriculum_reset"):
         replace(preset("pendulum"), curriculum_reset=0)
     got = train_expert_overrides(["train-expert", "--task", "humanoid", "--out", "unused", "--resume",

@@ -88,7 +88,7 @@ class PPOExpertConfig:
     (yaw, pitch, tilts within one bin of flat) and never at level 0."""
     curriculum_reset: int | None = None
     """Resumed humanoid runs only: set the curriculum level to this once, at the resume that changes it
-    (``--reset-level``), then the curriculum goes on from there (clamped to floor..ceiling as always). Why: a fork
+    (``--reset-level``), then the curriculum goes on from there (clamped to floor..ceiling as any level is). Why: a fork
     that changes the task (session 57's paper target rule) starts over at an easy level, and before this field its
     level was set by editing curriculum.json by hand, which config.json's "changed" did not record."""
     normalize_reward: bool = False
@@ -269,9 +269,9 @@ class PPOExpertConfig:
         if self.curriculum_reset is not None:
             if not self.curriculum:
                 raise ValueError("curriculum_reset needs the humanoid's curriculum (curriculum=True)")
-            if not self.curriculum_floor <= self.curriculum_reset <= self.curriculum_ceiling:
-                raise ValueError(f"curriculum_reset must be in curriculum_floor..curriculum_ceiling "
-                                 f"({self.curriculum_floor}..{self.curriculum_ceiling}), got {self.curriculum_reset}")
+            # not against floor..ceiling: the saved value stays in config.json, and a later resume may move them
+            if not 0 <= self.curriculum_reset <= MAX_LEVEL:
+                raise ValueError(f"curriculum_reset must be in 0..{MAX_LEVEL}, got {self.curriculum_reset}")
         if not 0 < self.mirror_fraction <= 1:
             raise ValueError(f"mirror_fraction must be in (0, 1], got {self.mirror_fraction}")
         if not (self.learning_rate > 0 and 0 <= self.lr_min <= self.learning_rate):

@@ -198,8 +198,9 @@ class HumanoidStonesEnv(gym.Env):
         self.physics.step(a[None], data=self.data)
         self.task.steps[0] += 1
         obs, reward, terms, fell, truncated, finite = step_outputs(self.task, self.physics, a[None], self.data)
-        info = {"reward_terms": dict(zip(TERMS, terms[0].tolist())), "stones_reached": int(self.task.stones_reached()[0]),
-                "fell": bool(fell[0]), "curriculum_level": self.curriculum_level}
+        info = {"reward_terms": dict(zip(TERMS, terms[0].tolist())),
+                "stones_reached": int(self.task.stones_reached()[0]), "fell": bool(fell[0]),
+                "curriculum_level": self.curriculum_level}
         if not finite[0]:
             info["nonfinite"] = True
         if self.target != target:  # arrived: which foot is on the stone (gait symmetry, evaluate's arrivals_by_foot)
