@@ -937,10 +937,10 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
             raise ChunkRLError(str(exc)) from None
 
     cfg = with_given(cfg)  # checked before a run directory is made
-    if cfg.action_std_reset is not None and not (resume and (out / "config.json").is_file()):
-        raise ChunkRLError("--reset-action-std is for a resumed run; a new run starts at log_std_init")
-    if cfg.curriculum_reset is not None and not (resume and (out / "config.json").is_file()):
-        raise ChunkRLError("--reset-level is for a resumed run; a new run starts at its curriculum floor")
+    for name, flag, start in (("action_std_reset", "--reset-action-std", "at log_std_init"),
+                              ("curriculum_reset", "--reset-level", "at its curriculum floor")):
+        if getattr(cfg, name) is not None and not (resume and (out / "config.json").is_file()):
+            raise ChunkRLError(f"{flag} is for a resumed run; a new run starts {start}")
     resuming = prepare_out(out, resume)
     changes = {}
     if resuming:
