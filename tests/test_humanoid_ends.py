@@ -3,6 +3,7 @@ stone after it, the target held on it without a stall, and a walk told where its
 trained on such layouts saw there."""
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -240,6 +241,39 @@ def test_alarm_end_is_a_humanoid_setting_with_a_share_in_0_1():
 
     with pytest.raises(ChunkRLError, match="cannot load alarm_critic"):
         alarm_end_callback(replace(preset("humanoid"), alarm_end=100.0, alarm_critic="no/such/model.zip"))
+
+
+def test_the_alarm_critic_is_recorded_relative_to_the_run_and_found_from_any_working_directory(tmp_path,
+                                                                                              monkeypatch):
+    import os
+
+    from chunkrl.errors import ChunkRLError
+    from chunkrl.experts import ppo
+
+    class Written(Exception):
+        pass
+
+    def write_config(out, cfg, kind):  # train_expert stops where it would write the new run's config
+        raise Written(cfg.alarm_critic)
+
+    monkeypatch.setattr(ppo, "write_config", write_config)
+    monkeypatch.chdir(EXPERT.parent.parent)  # the critic given relative to the working directory
+    run = tmp_path / "runs" / "alarm"
+    cfg = replace(preset("humanoid"), total_timesteps=1)
+    with pytest.raises(ChunkRLError, match="no such file"):
+        ppo.train_expert(cfg, run, alarm_end=100.0, alarm_critic="expert/no-such-model.zip")
+    assert not run.exists()  # refused before a run directory is made
+    with pytest.raises(Written) as written:
+        ppo.train_expert(cfg, run, alarm_end=100.0, alarm_critic=f"{EXPERT.parent.name}/{EXPERT.name}")
+    recorded = written.value.args[0]
+    assert not os.path.isabs(recorded) and recorded != f"{EXPERT.parent.name}/{EXPERT.name}"
+    monkeypatch.chdir(tmp_path)  # elsewhere: the run finds its critic
+    assert ppo.alarm_critic_path(recorded, run).resolve() == EXPERT.resolve()
+    # a run configured before the critic was recorded run-relative: the path as given, from where it was given
+    old = f"{EXPERT.parent.name}/{EXPERT.name}"
+    assert ppo.alarm_critic_path(old, run) == Path(old)
+    monkeypatch.chdir(EXPERT.parent.parent)
+    ppo.alarm_end_callback(replace(preset("humanoid"), alarm_end=100.0, alarm_critic=old), run)  # loads
 
 
 def test_the_alarm_settings_are_train_expert_flags_a_resume_may_change(train_expert_overrides):

@@ -615,7 +615,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "recorded as a change")
     t.add_argument("--alarm-critic", metavar="ZIP",
                    help="with --alarm-end: the SB3 .zip whose critic decides the alarms (default: the trained "
-                        "model's own); on --resume, recorded as a change")
+                        "model's own; recorded relative to the run directory, so a resume finds it from any working "
+                        "directory); on --resume, recorded as a change")
     t.add_argument("--body", choices=["allsteps", "v1"],
                    help="humanoid: the body (default allsteps, ALLSTEPS's walker3d.xml placement; v1: the body of "
                         "runs before session 24); on --resume, recorded as a change (the weights carry over)")

@@ -667,11 +667,21 @@ def _humanoid_vec(venv):
     return venv
 
 
-def alarm_end_callback(cfg: PPOExpertConfig):
+def alarm_critic_path(critic: str, run: Path | None) -> Path:
+    """Where a run's ``alarm_critic`` lies: ``train_expert`` records it relative to the run directory (so the run
+    resumes from any working directory); a run configured before that recorded it as given, relative to the working
+    directory it was started from, which is tried when the run-relative path names no file."""
+    path = Path(critic)
+    if path.is_absolute() or run is None or not (Path(run) / path).is_file():
+        return path
+    return Path(run) / path
+
+
+def alarm_end_callback(cfg: PPOExpertConfig, run: Path | None = None):
     """``cfg.alarm_end``: after each step, the rows that arrived on a stone (not yet on their layout's last) with the
     critic's V_o below ``alarm_end`` have their layouts ended (``alarm_end_ahead``), a share ``alarm_end_share`` of
     them, and the observation the rows act on next is the ended one (as ``stop_walk`` hands over: the told view at
-    once)."""
+    once). ``run``: the run directory ``cfg.alarm_critic`` is relative to (``alarm_critic_path``)."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     from chunkrl.envs.humanoid_stones.probe import values
@@ -680,10 +690,11 @@ def alarm_end_callback(cfg: PPOExpertConfig):
     if cfg.alarm_critic is not None:
         from stable_baselines3 import PPO
 
+        path = alarm_critic_path(cfg.alarm_critic, run)
         try:
-            critic = PPO.load(cfg.alarm_critic, device="cpu")
+            critic = PPO.load(path, device="cpu")
         except Exception as exc:
-            raise ChunkRLError(f"cannot load alarm_critic {cfg.alarm_critic}: {exc.__class__.__name__}") from None
+            raise ChunkRLError(f"cannot load alarm_critic {path}: {exc.__class__.__name__}") from None
 
     class AlarmEnd(BaseCallback):
         def _on_training_start(self) -> None:
@@ -929,6 +940,11 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
              for k, v in {"total_timesteps": total_timesteps, **overrides}.items() if v is not None}
     if "alarm_end" in given and given["alarm_end"] is None:
         given.setdefault("alarm_critic", None)  # the critic only decides alarm ends: it goes off with them
+    if given.get("alarm_critic") is not None:  # found now, and recorded relative to the run (alarm_critic_path)
+        critic = Path(given["alarm_critic"])
+        if not critic.is_file():
+            raise ChunkRLError(f"alarm_critic {critic}: no such file")
+        given["alarm_critic"] = os.path.relpath(critic.resolve(), out.resolve())
 
     def with_given(c: PPOExpertConfig) -> PPOExpertConfig:
         try:
@@ -1041,7 +1057,7 @@ def train_expert(cfg: PPOExpertConfig, out: Path, resume: bool = False, progress
         if cfg.curriculum:
             callbacks.insert(0, _curriculum_callback(out, cfg))
         if cfg.alarm_end is not None:  # after the curriculum's and the log's (no roll-out hooks): per step only
-            callbacks.append(alarm_end_callback(cfg))
+            callbacks.append(alarm_end_callback(cfg, out))
         model.learn(remaining, callback=callbacks, reset_num_timesteps=False, progress_bar=progress)
         _atomic_save(model, ckpt)
     wall = time.time() - t0
