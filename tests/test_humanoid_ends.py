@@ -258,22 +258,22 @@ def test_the_alarm_critic_is_recorded_relative_to_the_run_and_found_from_any_wor
 
     monkeypatch.setattr(ppo, "write_config", write_config)
     monkeypatch.chdir(EXPERT.parent.parent)  # the critic given relative to the working directory
+    given = f"{EXPERT.parent.name}/{EXPERT.name}"
     run = tmp_path / "runs" / "alarm"
     cfg = replace(preset("humanoid"), total_timesteps=1)
     with pytest.raises(ChunkRLError, match="no such file"):
         ppo.train_expert(cfg, run, alarm_end=100.0, alarm_critic="expert/no-such-model.zip")
     assert not run.exists()  # refused before a run directory is made
     with pytest.raises(Written) as written:
-        ppo.train_expert(cfg, run, alarm_end=100.0, alarm_critic=f"{EXPERT.parent.name}/{EXPERT.name}")
+        ppo.train_expert(cfg, run, alarm_end=100.0, alarm_critic=given)
     recorded = written.value.args[0]
-    assert not os.path.isabs(recorded) and recorded != f"{EXPERT.parent.name}/{EXPERT.name}"
+    assert not os.path.isabs(recorded) and recorded != given
     monkeypatch.chdir(tmp_path)  # elsewhere: the run finds its critic
     assert ppo.alarm_critic_path(recorded, run).resolve() == EXPERT.resolve()
     # a run configured before the critic was recorded run-relative: the path as given, from where it was given
-    old = f"{EXPERT.parent.name}/{EXPERT.name}"
-    assert ppo.alarm_critic_path(old, run) == Path(old)
+    assert ppo.alarm_critic_path(given, run) == Path(given)
     monkeypatch.chdir(EXPERT.parent.parent)
-    ppo.alarm_end_callback(replace(preset("humanoid"), alarm_end=100.0, alarm_critic=old), run)  # loads
+    ppo.alarm_end_callback(replace(preset("humanoid"), alarm_end=100.0, alarm_critic=given), run)  # loads
 
 
 def test_the_alarm_settings_are_train_expert_flags_a_resume_may_change(train_expert_overrides):
